@@ -1,0 +1,25 @@
+"""The trusted oracle: train a candidate reward in a sandbox, score it with the task's fixed metric."""
+
+from oracle.cache import ResultCache
+from oracle.errors import CandidateFailure, FailureKind, OracleError
+from oracle.evaluate import Progress, evaluate, evaluate_batch
+from oracle.normalise import code_sha, normalised_code
+from oracle.results import CandidateError, CandidateResult, Series
+from oracle.sandbox import SandboxLimits, namespaces_available
+
+__all__ = [
+    "CandidateError",
+    "CandidateFailure",
+    "CandidateResult",
+    "FailureKind",
+    "OracleError",
+    "Progress",
+    "ResultCache",
+    "SandboxLimits",
+    "Series",
+    "code_sha",
+    "evaluate",
+    "evaluate_batch",
+    "namespaces_available",
+    "normalised_code",
+]

@@ -1,0 +1,46 @@
+"""The task's SB3 configuration, built the same way by the learner and the scorer."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import nn
+
+from tasks.spec import TrainingConfig
+
+_ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "leaky_relu": nn.LeakyReLU}
+
+
+def policy_kwargs(training: TrainingConfig) -> dict[str, Any]:
+    """The spec's policy_kwargs with activation names turned into torch modules."""
+    kwargs = dict(training.policy_kwargs)
+    if isinstance(kwargs.get("activation_fn"), str):
+        kwargs["activation_fn"] = _ACTIVATIONS[kwargs["activation_fn"]]
+    return kwargs
+
+
+def algorithm_class(training: TrainingConfig):
+    if training.algorithm == "PPO":
+        from stable_baselines3 import PPO
+
+        return PPO
+    if training.algorithm == "DQN":
+        from stable_baselines3 import DQN
+
+        return DQN
+    raise ValueError(f"unsupported algorithm {training.algorithm!r}")
+
+
+def fresh_policy(training: TrainingConfig, observation_space, action_space) -> torch.nn.Module:
+    """A newly built policy network of the task's configuration, ready for load_state_dict."""
+    policy_class = algorithm_class(training).policy_aliases[training.policy]
+    policy = policy_class(observation_space, action_space, lambda _: 0.0, **policy_kwargs(training))
+    policy.set_training_mode(False)
+    return policy
+
+
+def pin_threads() -> None:
+    # Measured here: one trainer per core with one torch thread beats two threads.
+    torch.set_num_threads(1)
+    torch.set_num_interop_threads(1)

@@ -1,0 +1,23 @@
+"""Errors of the oracle."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+FailureKind = Literal["syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"]
+"""Named failures of a candidate. `internal` is the oracle's own fault, never the candidate's."""
+
+CACHEABLE_FAILURES: frozenset[str] = frozenset({"syntax", "contract", "exception", "nan_reward", "memory"})
+"""Failures that the same code and seed reproduce; the others may depend on the machine's load."""
+
+
+class OracleError(Exception):
+    """Base class of oracle errors."""
+
+
+class CandidateFailure(OracleError):
+    """A candidate failed in a named way; the oracle records it and goes on."""
+
+    def __init__(self, kind: FailureKind, message: str, traceback: str = ""):
+        super().__init__(f"{kind}: {message}")
+        self.kind, self.message, self.traceback = kind, message, traceback

@@ -1,0 +1,241 @@
+"""evaluate(): train one candidate reward and score it. Three fresh processes per candidate.
+
+  learner  (python -m oracle.learner)  trusted: env, SB3, checkpoints; starts the reward worker
+  worker   (oracle/reward_worker.py)   untrusted: the candidate file alone, sandboxed
+  scorer   (python -m oracle.scorer)   trusted, clean: checkpoint weights in, metric out
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import tasks
+from oracle.cache import ResultCache
+from oracle.normalise import code_sha
+from oracle.results import CandidateError, CandidateResult, Series
+from oracle.sandbox import SandboxLimits
+
+Progress = Callable[[str, int, int], None]
+"""progress(file, timesteps done, timesteps total), called from the thread that runs the candidate."""
+
+TRUSTED_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
+_PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)
+
+
+def _child_env() -> dict[str, str]:
+    env = {**os.environ, **TRUSTED_ENV}
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (_PROJECT_ROOT, env.get("PYTHONPATH")) if p)
+    return env
+
+
+def _run_child(module: str, job: dict[str, Any], log_path: Path, on_event: Callable[[dict], None]) -> int:
+    with log_path.open("ab") as log:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=log,
+            env=_child_env(),
+            text=True,
+        )
+        proc.stdin.write(json.dumps(job))
+        proc.stdin.close()
+        for line in proc.stdout:
+            on_event(json.loads(line))
+        proc.stdout.close()
+        return proc.wait()
+
+
+def _summaries(series: dict[str, Series]) -> dict[str, float]:
+    metrics: dict[str, float] = {}
+    for name, curve in series.items():
+        if curve.values:
+            metrics[f"{name}_mean"] = sum(curve.values) / len(curve.values)
+            metrics[f"{name}_min"] = min(curve.values)
+            metrics[f"{name}_max"] = max(curve.values)
+            metrics[f"{name}_final"] = curve.values[-1]
+    return metrics
+
+
+def _tail(path: Path, lines: int = 30) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+def evaluate(
+    task_id: str,
+    code: str,
+    seed: int = 0,
+    profile: str = "standard",
+    *,
+    file: str = "reward.py",
+    limits: SandboxLimits | None = None,
+    cache: ResultCache | None = None,
+    progress: Progress | None = None,
+    keep_policy: Path | None = None,
+) -> CandidateResult:
+    """Train the task's fixed configuration on `code`'s reward and score the best checkpoint.
+
+    A failing candidate comes back with `score=None` and a named `error`; this function raises only for
+    a bad invocation (unknown task or profile).
+    """
+    started = time.monotonic()
+    task = tasks.make(task_id)
+    spec = task.spec
+    budget = spec.profile(profile)
+    sha = code_sha(code)
+    if cache is not None:
+        cached = cache.get(task_id, profile, seed, sha)
+        if cached is not None:
+            return cached.model_copy(
+                update={"file": file, "duplicate": True, "seconds": time.monotonic() - started}
+            )
+
+    limits = limits or SandboxLimits()
+    workdir = Path(tempfile.mkdtemp(prefix="arbo-eval-"))
+    learner_events: dict[str, Any] = {"checkpoints": []}
+
+    def on_learner(event: dict) -> None:
+        kind = event["event"]
+        if kind == "progress" and progress is not None:
+            progress(file, event["timesteps"], event["total"])
+        elif kind == "checkpoint":
+            learner_events["checkpoints"].append(event)
+        elif kind in ("done", "failed", "isolation"):
+            learner_events[kind] = event
+
+    try:
+        job = {
+            "task": task_id,
+            "code": code,
+            "filename": file,
+            "seed": seed,
+            "profile": profile,
+            "workdir": str(workdir),
+            "limits": dataclasses.asdict(limits),
+        }
+        status = _run_child("oracle.learner", job, workdir / "learner.log", on_learner)
+        outcome = learner_events.get("done") or learner_events.get("failed")
+        isolation = learner_events.get("isolation", {}).get("isolation", "")
+        if outcome is None:
+            how = "was killed" if status < 0 else f"exited with status {status}"
+            outcome = {
+                "event": "failed",
+                "kind": "killed" if status < 0 else "internal",
+                "message": f"the learner {how} before reporting",
+                "traceback": _tail(workdir / "learner.log"),
+                "series": {},
+                "log": [],
+                "timesteps": 0,
+            }
+        series = {name: Series(**curve) for name, curve in outcome["series"].items()}
+        base = {
+            "task": task_id,
+            "file": file,
+            "seed": seed,
+            "profile": profile,
+            "code_sha": sha,
+            "train_log": "\n".join(outcome["log"]),
+            "timesteps": outcome["timesteps"],
+            "isolation": isolation,
+        }
+        if outcome["event"] == "failed":
+            error = CandidateError(kind=outcome["kind"], message=outcome["message"], traceback=outcome["traceback"])
+            result = CandidateResult(
+                **base, score=None, error=error, series=series, metrics=_summaries(series),
+                seconds=time.monotonic() - started,
+            )
+        else:
+            result = _score(task, base, series, learner_events["checkpoints"], budget.eval_episodes, workdir,
+                            started, keep_policy)
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+    if cache is not None:
+        cache.put(result)
+    return result
+
+
+def _score(task, base, series, checkpoints, episodes, workdir, started, keep_policy) -> CandidateResult:
+    key = task.spec.metric.key
+    scored: dict[int, float] = {}
+    failure: dict[str, Any] = {}
+
+    def on_scorer(event: dict) -> None:
+        if event["event"] == "scored":
+            scored[event["timesteps"]] = event["value"]
+        elif event["event"] == "failed":
+            failure.update(event)
+
+    job = {"task": base["task"], "checkpoints": checkpoints, "episodes": episodes}
+    status = _run_child("oracle.scorer", job, workdir / "scorer.log", on_scorer)
+    if failure or status != 0 or len(scored) != len(checkpoints):
+        error = CandidateError(
+            kind="internal",
+            message="the scorer failed: the candidate trained but could not be scored",
+            traceback=failure.get("traceback") or _tail(workdir / "scorer.log"),
+        )
+        return CandidateResult(**base, score=None, error=error, series=series, metrics=_summaries(series),
+                               seconds=time.monotonic() - started)
+    steps = sorted(scored)
+    series = {**series, key: Series(timesteps=steps, values=[scored[t] for t in steps])}
+    best = max(steps, key=lambda t: (scored[t], t))
+    if keep_policy is not None:
+        keep_policy.parent.mkdir(parents=True, exist_ok=True)
+        source = next(c["path"] for c in checkpoints if c["timesteps"] == best)
+        shutil.copyfile(source, keep_policy)
+    return CandidateResult(
+        **base, score=scored[best], best_checkpoint=best, series=series, metrics=_summaries(series),
+        seconds=time.monotonic() - started,
+    )
+
+
+def evaluate_batch(
+    task_id: str,
+    candidates: Sequence[tuple[str, str]],
+    seed: int = 0,
+    profile: str = "standard",
+    *,
+    workers: int | None = None,
+    limits: SandboxLimits | None = None,
+    cache: ResultCache | None = None,
+    progress: Progress | None = None,
+) -> list[CandidateResult]:
+    """Evaluate a round's candidates, given as (file, code), concurrently; one child per candidate.
+
+    Candidates with the same normalised code train once: the later ones come back as duplicates.
+    """
+    tasks.make(task_id).spec.profile(profile)  # a bad invocation fails before anything trains
+    first: dict[str, int] = {}
+    for index, (_, code) in enumerate(candidates):
+        first.setdefault(code_sha(code), index)
+    unique = sorted(set(first.values()))
+    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
+        futures = {
+            index: pool.submit(
+                evaluate, task_id, candidates[index][1], seed, profile,
+                file=candidates[index][0], limits=limits, cache=cache, progress=progress,
+            )
+            for index in unique
+        }
+        done = {index: future.result() for index, future in futures.items()}
+    results = []
+    for index, (file, code) in enumerate(candidates):
+        original = first[code_sha(code)]
+        if original == index:
+            results.append(done[index])
+        else:
+            results.append(done[original].model_copy(update={"file": file, "duplicate": True, "seconds": 0.0}))
+    return results

@@ -1,0 +1,234 @@
+"""The learner process: trains the task's SB3 configuration on a candidate's reward.
+
+Trusted. Run as `python -m oracle.learner` with a job (JSON) on stdin; writes events as JSON lines on
+its stdout. It never imports the candidate's code: the sandboxed reward worker computes the rewards,
+one round trip per vectorised step.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import time
+import traceback
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from oracle.errors import CandidateFailure
+from oracle.sandbox import RewardWorker, SandboxLimits, set_parent_death_signal
+
+LOG_LINES = 40
+
+
+class EventStream:
+    """Events to the oracle, on a private copy of stdout; stray prints go to stderr instead."""
+
+    def __init__(self) -> None:
+        self._out = os.fdopen(os.dup(1), "w", buffering=1)
+        os.dup2(2, 1)
+
+    def emit(self, event: str, **fields: Any) -> None:
+        self._out.write(json.dumps({"event": event, **fields}) + "\n")
+
+
+def make_relay(venv, worker: RewardWorker, fields):
+    """A VecEnvWrapper that replaces the (zero) env reward by the candidate's, one batch per step."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    class RewardRelay(VecEnvWrapper):
+        def __init__(self) -> None:
+            super().__init__(venv)
+            self.sums: dict[str, float] = {}
+            self.count = 0
+
+        def reset(self):
+            return self.venv.reset()
+
+        def step_wait(self):
+            obs, _, dones, infos = self.venv.step_wait()
+            batch = np.stack([_flatten(info, fields) for info in infos])
+            rewards, terms = worker.compute(batch)
+            _check_finite(rewards, terms, infos)
+            self.count += len(rewards)
+            self.sums["gpt_reward"] = self.sums.get("gpt_reward", 0.0) + float(rewards.sum())
+            for name, values in terms.items():
+                key = f"rew_{name}"
+                self.sums[key] = self.sums.get(key, 0.0) + float(values.sum())
+            return obs, rewards.astype(np.float32), dones, infos
+
+        def take_means(self) -> dict[str, float]:
+            means = {k: v / self.count for k, v in self.sums.items()} if self.count else {}
+            self.sums, self.count = {}, 0
+            return means
+
+    return RewardRelay()
+
+
+def _flatten(info: dict, fields) -> np.ndarray:
+    state = info["state"]
+    parts = [np.asarray(state[name], dtype=np.float64).ravel() for name, _ in fields]
+    parts.append(np.asarray(info["action"], dtype=np.float64).ravel())
+    return np.concatenate(parts)
+
+
+def _check_finite(rewards: np.ndarray, terms: dict[str, np.ndarray], infos) -> None:
+    bad = [("the total", rewards)] + [(f"term {n!r}", v) for n, v in terms.items()]
+    for what, values in bad:
+        if not np.all(np.isfinite(values)):
+            env = int(np.flatnonzero(~np.isfinite(values))[0])
+            state = {k: np.asarray(v).tolist() for k, v in infos[env]["state"].items()}
+            raise CandidateFailure(
+                "nan_reward", f"{what} was {values[env]} at episode step {state.get('step')}; state: {state}"
+            )
+
+
+def train(job: dict[str, Any], events: EventStream) -> None:
+    import torch
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import tasks
+    from oracle.algorithms import algorithm_class, pin_threads, policy_kwargs
+
+    pin_threads()
+    task = tasks.make(job["task"])
+    spec = task.spec
+    training = spec.training
+    budget = spec.profile(job["profile"])
+    seed = int(job["seed"])
+    workdir = Path(job["workdir"])
+    checkpoint_dir = workdir / "checkpoints"
+    checkpoint_dir.mkdir(mode=0o700, exist_ok=True)
+    fields = [(f.name, f.shape) for f in spec.state]
+    set_random_seed(seed)
+
+    log: deque[str] = deque(maxlen=LOG_LINES)
+    series: dict[str, dict[str, list]] = {}
+    state = {"timesteps": 0}
+
+    worker = RewardWorker(
+        code=job["code"],
+        filename=job["filename"],
+        fields=fields,
+        action_shape=spec.action_shape,
+        n_envs=training.n_envs,
+        limits=SandboxLimits(**job["limits"]),
+        log_path=workdir / "reward.log",
+    )
+    events.emit("isolation", isolation=worker.isolation)
+    try:
+        worker.start()
+        venv = DummyVecEnv([task.make_env for _ in range(training.n_envs)])
+        relay = make_relay(venv, worker, fields)
+        env = VecNormalize(
+            relay,
+            norm_obs=training.normalize_obs,
+            norm_reward=training.normalize_reward,
+            gamma=training.hyperparameters.get("gamma", 0.99),
+        )
+        model = algorithm_class(training)(
+            training.policy,
+            env,
+            seed=seed,
+            verbose=0,
+            device="cpu",
+            policy_kwargs=policy_kwargs(training),
+            **training.hyperparameters,
+        )
+        thresholds = deque(round(budget.timesteps * (k + 1) / budget.checkpoints) for k in range(budget.checkpoints))
+        started = time.monotonic()
+
+        def checkpoint(timesteps: int) -> None:
+            path = checkpoint_dir / f"step_{timesteps:09d}.pt"
+            obs_rms = env.obs_rms if training.normalize_obs else None
+            torch.save(
+                {
+                    "policy": model.policy.state_dict(),
+                    "obs_mean": torch.as_tensor(obs_rms.mean if obs_rms else np.zeros(1)),
+                    "obs_var": torch.as_tensor(obs_rms.var if obs_rms else np.ones(1)),
+                    "normalize_obs": training.normalize_obs,
+                    "clip_obs": float(env.clip_obs),
+                    "epsilon": float(env.epsilon),
+                    "timesteps": timesteps,
+                },
+                path,
+            )
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            events.emit("checkpoint", timesteps=timesteps, path=str(path), sha256=digest)
+
+        class Recorder(BaseCallback):
+            def _on_step(self) -> bool:
+                return True
+
+            def _on_rollout_start(self) -> None:
+                # Called after the previous rollout's update: the policy here is the one that update made.
+                if thresholds and self.num_timesteps >= thresholds[0]:
+                    while thresholds and self.num_timesteps >= thresholds[0]:
+                        thresholds.popleft()
+                    checkpoint(self.num_timesteps)
+
+            def _on_rollout_end(self) -> None:
+                t = self.num_timesteps
+                state["timesteps"] = t
+                means = relay.take_means()
+                for key, value in means.items():
+                    curve = series.setdefault(key, {"timesteps": [], "values": []})
+                    curve["timesteps"].append(t)
+                    curve["values"].append(value)
+                fps = t / max(time.monotonic() - started, 1e-9)
+                terms = "  ".join(f"{k} {v:+.4f}" for k, v in means.items())
+                log.append(f"{t:>9} steps  {fps:6.0f} steps/s  {terms}")
+                events.emit("progress", timesteps=t, total=budget.timesteps)
+
+        model.learn(total_timesteps=budget.timesteps, callback=Recorder(), progress_bar=False)
+        state["timesteps"] = model.num_timesteps
+        checkpoint(model.num_timesteps)
+        events.emit("done", series=series, log=list(log) + _tail(workdir / "reward.log"), timesteps=model.num_timesteps)
+    except CandidateFailure as failure:
+        events.emit(
+            "failed",
+            kind=failure.kind,
+            message=failure.message,
+            traceback=failure.traceback,
+            series=series,
+            log=list(log) + _tail(workdir / "reward.log"),
+            timesteps=state["timesteps"],
+        )
+    finally:
+        worker.close()
+
+
+def _tail(path: Path, limit: int = 4096) -> list[str]:
+    try:
+        with path.open("rb") as f:
+            f.seek(max(0, path.stat().st_size - limit))
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return []
+    lines = [line for line in text.splitlines() if line.strip()]
+    return ["--- reward output ---", *lines[-LOG_LINES:]] if lines else []
+
+
+def main() -> None:
+    set_parent_death_signal()
+    # A hostile reward must not be able to read or trace this process's memory.
+    from oracle.sandbox import _libc
+
+    _libc.prctl(4, 0, 0, 0, 0)  # PR_SET_DUMPABLE = 4
+    events = EventStream()
+    job = json.loads(sys.stdin.read())
+    try:
+        train(job, events)
+    except Exception:
+        events.emit("failed", kind="internal", message="the learner crashed", traceback=traceback.format_exc(),
+                    series={}, log=[], timesteps=0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""What the oracle returns for one candidate. Written only by the trusted side."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from oracle.errors import FailureKind
+
+
+class Series(BaseModel):
+    """One curve over training: values at the given timesteps."""
+
+    model_config = ConfigDict(frozen=True)
+
+    timesteps: list[int] = Field(default_factory=list)
+    values: list[float] = Field(default_factory=list)
+
+
+class CandidateError(BaseModel):
+    """Why a candidate has no score."""
+
+    model_config = ConfigDict(frozen=True)
+
+    kind: FailureKind = Field(description="Named failure.")
+    message: str = Field(description="One line: what went wrong.")
+    traceback: str = Field("", description="The candidate's own traceback, where there is one.")
+
+
+class CandidateResult(BaseModel):
+    """Score, per-term curves and failure of one candidate reward trained once."""
+
+    task: str
+    file: str = Field(description="The candidate's name as given to the oracle (e.g. iteration_001/reward1.py).")
+    seed: int
+    profile: str
+    score: float | None = Field(description="Acceptance metric of the best checkpoint; None if the candidate failed.")
+    metrics: dict[str, float] = Field(
+        default_factory=dict,
+        description="<acceptance>_{mean,min,max,final} over checkpoints; gpt_reward_* and rew_<term>_* over rollouts.",
+    )
+    series: dict[str, Series] = Field(
+        default_factory=dict,
+        description="gpt_reward and rew_<term>: per-rollout means over training timesteps; <acceptance>: per checkpoint.",
+    )
+    error: CandidateError | None = None
+    train_log: str = Field("", description="Tail of the training log and of the reward's own output.")
+    code_sha: str = Field(description="Hash of the normalised code (comments and formatting removed).")
+    seconds: float = Field(description="Wall time of this evaluation (0 work for a duplicate).")
+    timesteps: int = Field(0, description="Timesteps trained before the run ended or failed.")
+    best_checkpoint: int | None = Field(None, description="Timestep of the checkpoint that gave the score.")
+    isolation: str = Field("", description="How the reward worker was sandboxed: namespaces or none.")
+    duplicate: bool = Field(False, description="True when this code was scored before and not retrained.")
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and self.score is not None

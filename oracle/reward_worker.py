@@ -1,0 +1,202 @@
+"""The reward worker: the only process that ever runs a candidate's code.
+
+Run by path (`python -I reward_worker.py`), never imported: it loads the standard library, numpy and
+the candidate file, and nothing else of ours. The learner starts it inside the sandbox (sandbox.py)
+and speaks a small binary protocol over the worker's stdin and stdout:
+
+  learner -> worker   u32 length + JSON init message, then one frame per vectorised step: the float64
+                      state-and-action batch, n_envs rows of (state fields..., action), fixed length.
+  worker -> learner   u8 kind + u32 length + payload. kind 0 (ready / result): u32 length + JSON term
+                      names, then float64 n_envs x (total, terms...). kind 1 (failure): JSON with the
+                      failure's kind, message and the candidate's traceback.
+
+The output rules repeat those of tasks/contract.py, since this file may import nothing of ours.
+"""
+
+import json
+import linecache
+import math
+import numbers
+import os
+import re
+import struct
+import sys
+import traceback
+
+OK, FAILURE = 0, 1
+TERM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+MAX_TERMS = 32
+# Modules a reward may import, loaded before privileges are dropped (the interpreter's own files may be
+# unreadable to the unprivileged user afterwards).
+PRELOADED = ("math", "cmath", "random", "statistics", "functools", "itertools", "collections", "typing",
+             "dataclasses", "numpy", "numpy.linalg", "numpy.random", "numpy.fft")
+
+
+class Failure(Exception):
+    def __init__(self, kind, message, tb=""):
+        super().__init__(message)
+        self.kind, self.message, self.tb = kind, message, tb
+
+
+def read_exact(stream, n):
+    buf = bytearray(n)
+    view, got = memoryview(buf), 0
+    while got < n:
+        k = stream.readinto(view[got:])
+        if not k:
+            raise EOFError
+        got += k
+    return buf
+
+
+def send(stream, kind, payload):
+    stream.write(struct.pack("<BI", kind, len(payload)) + payload)
+    stream.flush()
+
+
+def candidate_traceback(exc, filename):
+    frames = [f for f in traceback.extract_tb(exc.__traceback__) if f.filename != __file__]
+    lines = ["Traceback (most recent call last):\n", *traceback.format_list(frames)]
+    lines += traceback.format_exception_only(type(exc), exc)
+    return "".join(lines)
+
+
+def classify(exc, filename, where):
+    kind = "memory" if isinstance(exc, MemoryError) else "exception"
+    message = f"{type(exc).__name__} {where}: {exc}" if str(exc) else f"{type(exc).__name__} {where}"
+    return Failure(kind, message, candidate_traceback(exc, filename))
+
+
+def real(value, what):
+    if hasattr(value, "shape") and getattr(value, "size", 0) == 1 and hasattr(value, "reshape"):
+        value = value.reshape(()).item()
+    if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
+        raise Failure("contract", f"{what} must be a real number, got {type(value).__name__}")
+    return float(value)
+
+
+def check_output(value):
+    if not isinstance(value, tuple) or len(value) != 2:
+        raise Failure("contract", "compute_reward must return a tuple (total, terms)")
+    total, terms = value
+    total = real(total, "the total reward")
+    if not isinstance(terms, dict):
+        raise Failure("contract", f"terms must be a dict of name -> float, got {type(terms).__name__}")
+    if len(terms) > MAX_TERMS:
+        raise Failure("contract", f"at most {MAX_TERMS} terms, got {len(terms)}")
+    out = {}
+    for name, term in terms.items():
+        if not isinstance(name, str) or not TERM_NAME.match(name):
+            raise Failure("contract", f"term name {name!r} must be an identifier of at most 64 characters")
+        out[name] = real(term, f"term {name!r}")
+    return total, out
+
+
+def drop_privileges(init):
+    for name in PRELOADED:
+        __import__(name)
+    if init.get("uid") is not None and os.getuid() == 0:
+        os.setgroups([])
+        os.setgid(init["gid"])
+        os.setuid(init["uid"])
+    os.chdir(init["workdir"])
+
+
+def load(code, filename):
+    lines = code.splitlines(keepends=True)
+    linecache.cache[filename] = (len(code), None, lines, filename)
+    try:
+        compiled = compile(code, filename, "exec")
+    except SyntaxError as exc:
+        where = f"line {exc.lineno}" if exc.lineno else "unknown line"
+        raise Failure("syntax", f"{exc.msg} ({filename}, {where})", "".join(traceback.format_exception_only(exc)))
+    namespace = {"__name__": "candidate_reward", "__file__": filename}
+    try:
+        exec(compiled, namespace)
+    except BaseException as exc:
+        raise classify(exc, filename, "while loading the file")
+    fn = namespace.get("compute_reward")
+    if not callable(fn):
+        raise Failure("contract", "the file defines no function compute_reward(state, action)")
+    import inspect
+
+    try:
+        inspect.signature(fn).bind(None, None)
+    except TypeError:
+        raise Failure("contract", "compute_reward must accept two positional arguments: (state, action)")
+    except ValueError:
+        pass
+    return fn
+
+
+def serve(fn, init, inp, out, filename):
+    import numpy as np
+
+    n_envs = init["n_envs"]
+    layout, offset = [], 0
+    for name, size, shape in init["fields"]:
+        layout.append((name, offset, offset + size, tuple(shape)))
+        offset += size
+    action_size = math.prod(init["action_shape"])
+    row = offset + action_size
+    nbytes = 8 * n_envs * row
+    names = None
+    names_json = b""
+    while True:
+        try:
+            raw = read_exact(inp, nbytes)
+        except EOFError:
+            return
+        batch = np.frombuffer(raw, dtype=np.float64).reshape(n_envs, row)
+        batch.flags.writeable = False
+        results = np.empty((n_envs, 1 + (len(names) if names else 0)))
+        for i in range(n_envs):
+            state = {name: batch[i, lo:hi].reshape(shape) for name, lo, hi, shape in layout}
+            action = batch[i, offset:].reshape(init["action_shape"])
+            try:
+                value = fn(state, action)
+            except BaseException as exc:
+                raise classify(exc, filename, "in compute_reward")
+            total, terms = check_output(value)
+            if names is None:
+                names = list(terms)
+                names_json = json.dumps(names).encode()
+                results = np.empty((n_envs, 1 + len(names)))
+            elif list(terms) != names:
+                raise Failure("contract", f"compute_reward returned terms {sorted(terms)} after {sorted(names)}: "
+                              "the term names must be the same on every call")
+            results[i, 0] = total
+            results[i, 1:] = [terms[n] for n in names]
+        send(out, OK, struct.pack("<I", len(names_json)) + names_json + results.tobytes())
+
+
+def main():
+    inp = os.fdopen(os.dup(0), "rb", buffering=0)
+    out = os.fdopen(os.dup(1), "wb", buffering=0)
+    devnull = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(devnull, 0)
+    os.dup2(2, 1)  # the candidate's prints go to the log, never into the protocol
+    filename = "reward.py"
+    try:
+        (length,) = struct.unpack("<I", read_exact(inp, 4))
+        init = json.loads(read_exact(inp, length))
+        filename = init["filename"]
+        drop_privileges(init)
+        fn = load(init["code"], filename)
+        send(out, OK, b"ready")
+        serve(fn, init, inp, out, filename)
+    except Failure as failure:
+        payload = {"kind": failure.kind, "message": failure.message, "traceback": failure.tb}
+        send(out, FAILURE, json.dumps(payload).encode())
+    except EOFError:
+        pass
+    except BaseException as exc:
+        failure = classify(exc, filename, "in the reward worker")
+        payload = {"kind": failure.kind, "message": failure.message, "traceback": failure.tb}
+        send(out, FAILURE, json.dumps(payload).encode())
+    sys.stdout.flush()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""The task contract: what the oracle needs from a task."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
+
+from tasks.spec import TaskSpec
+
+if TYPE_CHECKING:
+    import gymnasium as gym
+    import numpy as np
+
+Policy = Callable[["np.ndarray"], "np.ndarray"]
+"""Maps a batch of raw observations (n, *obs_shape) to a batch of actions (n, *action_shape)."""
+
+
+@runtime_checkable
+class Task(Protocol):
+    """A world with no reward, the state a reward may read, and a fixed acceptance metric."""
+
+    spec: TaskSpec
+    root: Path
+    """Folder holding env.py, reference_reward.py and (optionally) sparse_reward.py."""
+
+    def make_env(self) -> gym.Env:
+        """A fresh rewardless environment: reward is always 0, info["state"] holds the named state."""
+        ...
+
+    def evaluate_policy(self, policy: Policy, seeds: Sequence[int]) -> float:
+        """The acceptance metric F of a policy over held-out episodes reset with `seeds`."""
+        ...
+
+
+def env_file(task: Task) -> Path:
+    return task.root / "env.py"
+
+
+def reference_reward_file(task: Task) -> Path:
+    return task.root / "reference_reward.py"
+
+
+def sparse_reward_file(task: Task) -> Path | None:
+    path = task.root / "sparse_reward.py"
+    return path if path.exists() else None

@@ -1,0 +1,124 @@
+"""check_task(): verify that a task, built-in or a user's own, satisfies the task contract."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tasks.base import Task, env_file, reference_reward_file, sparse_reward_file
+from tasks.contract import ContractViolation, check_output, check_source, is_finite
+from tasks.errors import TaskCheckError
+from tasks.spec import TaskSpec
+
+REQUIRED_PROFILES = ("quick", "standard")
+
+
+def _fail(task_id: str, message: str) -> TaskCheckError:
+    return TaskCheckError(f"task {task_id!r}: {message}")
+
+
+def _load_reward(task_id: str, path: Path):
+    code = path.read_text()
+    try:
+        check_source(code, str(path))
+    except (SyntaxError, ContractViolation) as exc:
+        raise _fail(task_id, f"{path.name} breaks the reward contract: {exc}") from exc
+    namespace: dict[str, Any] = {"__name__": f"arbo_check_{path.stem}"}
+    exec(compile(code, str(path), "exec"), namespace)
+    return namespace["compute_reward"]
+
+
+def _check_state(task_id: str, spec: TaskSpec, state: object) -> dict[str, np.ndarray]:
+    if not isinstance(state, dict):
+        raise _fail(task_id, 'the env must put the named state in info["state"] as a dict on every step')
+    declared = {f.name: f for f in spec.state}
+    if set(state) != set(declared):
+        missing, extra = sorted(set(declared) - set(state)), sorted(set(state) - set(declared))
+        raise _fail(task_id, f"info['state'] keys differ from the spec: missing {missing}, undeclared {extra}")
+    out = {}
+    for name, field in declared.items():
+        value = np.asarray(state[name], dtype=np.float64)
+        if value.shape != field.shape:
+            raise _fail(task_id, f"state field {name!r} has shape {value.shape}, the spec says {field.shape}")
+        if not np.all(np.isfinite(value)):
+            raise _fail(task_id, f"state field {name!r} holds non-finite values")
+        out[name] = value
+    return out
+
+
+def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -> dict[str, Any]:
+    """Raise TaskCheckError (saying what to fix) unless `task` satisfies the contract; else a summary."""
+    if not isinstance(task, Task):
+        raise TaskCheckError(f"{task!r} is not a Task: it needs spec, root, make_env() and evaluate_policy()")
+    spec = task.spec
+    if not isinstance(spec, TaskSpec):
+        raise TaskCheckError(f"{type(task).__name__}.spec must be a tasks.TaskSpec")
+    task_id = spec.id
+    for name in REQUIRED_PROFILES:
+        if name not in spec.profiles:
+            raise _fail(task_id, f"the spec needs a {name!r} budget profile")
+
+    env_path = env_file(task)
+    if not env_path.is_file():
+        raise _fail(task_id, f"{env_path} is missing: every task ships the env.py its agent reads")
+    env_text = env_path.read_text()
+    undocumented = [f.name for f in spec.state if f.name not in env_text]
+    if undocumented:
+        raise _fail(task_id, f"env.py does not document the state fields {undocumented}")
+    if spec.metric.key not in env_text:
+        raise _fail(task_id, f"env.py must contain the code of the acceptance metric {spec.metric.key!r}")
+
+    reference_path = reference_reward_file(task)
+    if not reference_path.is_file():
+        raise _fail(task_id, f"{reference_path} is missing: the reference reward is part of every task")
+    rewards = {"reference": _load_reward(task_id, reference_path)}
+    sparse_path = sparse_reward_file(task)
+    if sparse_path is not None:
+        rewards["sparse"] = _load_reward(task_id, sparse_path)
+
+    env = task.make_env()
+    rng = np.random.default_rng(0)
+    term_names: dict[str, set[str]] = {}
+    try:
+        env.reset(seed=0)
+        env.action_space.seed(0)
+        for step in range(rollout_steps):
+            action = env.action_space.sample()
+            _, reward, terminated, truncated, info = env.step(action)
+            if reward != 0:
+                raise _fail(task_id, f"the env returned reward {reward} at step {step}: it must be rewardless (0)")
+            state = _check_state(task_id, spec, info.get("state"))
+            for label, reward_fn in rewards.items():
+                try:
+                    total, terms = check_output(reward_fn(state, np.asarray(action, dtype=np.float64)))
+                except ContractViolation as exc:
+                    raise _fail(task_id, f"the {label} reward broke the contract at step {step}: {exc}") from exc
+                if not is_finite(total, terms):
+                    raise _fail(task_id, f"the {label} reward returned a non-finite value at step {step}")
+                names = term_names.setdefault(label, set(terms))
+                if names != set(terms):
+                    raise _fail(task_id, f"the {label} reward changed its term names at step {step}")
+            if terminated or truncated:
+                env.reset(seed=int(rng.integers(1 << 30)))
+    finally:
+        env.close()
+
+    low, high = spec.metric.range
+    action_space = task.make_env().action_space
+
+    def random_policy(obs: np.ndarray) -> np.ndarray:
+        return rng.uniform(action_space.low, action_space.high, size=(len(obs), *action_space.shape))
+
+    seeds = [spec.metric.seed_base + i for i in range(metric_episodes)]
+    value = task.evaluate_policy(random_policy, seeds)
+    if not isinstance(value, float) or not math.isfinite(value) or not low <= value <= high:
+        raise _fail(task_id, f"the metric returned {value!r}, outside its declared range [{low}, {high}]")
+    return {
+        "task": task_id,
+        "rollout_steps": rollout_steps,
+        "terms": {label: sorted(names) for label, names in term_names.items()},
+        "metric_of_random_policy": value,
+    }

@@ -1,0 +1,165 @@
+"""Reacher: a two-link planar arm moves its fingertip to a target. This file is read-only.
+
+The world is gymnasium's MuJoCo `Reacher-v5` with its reward removed: the environment returns 0 and
+your reward function alone decides what the policy is paid for. The policy observes gymnasium's usual
+10-dim observation (cos and sin of both joint angles, the target's xy, both joint velocities, the
+fingertip-minus-target vector); your reward instead reads the named state below.
+
+Episodes last exactly 50 steps (0.02 s each: frame skip 2 of a 0.01 s MuJoCo step); nothing ends an
+episode early. At reset the arm's joint angles are drawn uniformly from [-0.1, 0.1] rad, its joint
+velocities from [-0.005, 0.005] rad/s, and the target uniformly from the disc of radius 0.2 m around
+the shoulder. The arm's links are 0.1 m and 0.11 m long, so every target is reachable.
+
+The acceptance metric (computed by the oracle, in a process your code never runs in) is at the end of
+this file: the success rate of the trained policy over 100 held-out episodes, where an episode
+succeeds when the fingertip ends it within SUCCESS_DISTANCE of the target.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import gymnasium as gym
+import numpy as np
+
+from tasks.spec import StateField
+
+EPISODE_STEPS = 50
+SUCCESS_DISTANCE = 0.05
+"""Metres between fingertip and target at the last step of an episode for it to count as a success."""
+
+STATE_FIELDS = (
+    StateField(
+        name="fingertip_pos",
+        shape=(2,),
+        frame="world xy (origin at the shoulder joint)",
+        unit="m",
+        description="Position of the fingertip after the step.",
+    ),
+    StateField(
+        name="fingertip_vel",
+        shape=(2,),
+        frame="world xy",
+        unit="m/s",
+        description="Fingertip velocity over the step: (position after - position before) / 0.02 s.",
+    ),
+    StateField(
+        name="target_pos",
+        shape=(2,),
+        frame="world xy (origin at the shoulder joint)",
+        unit="m",
+        description="Position of the target; fixed for the whole episode.",
+    ),
+    StateField(
+        name="joint_angles",
+        shape=(2,),
+        frame="joint space [shoulder, elbow]",
+        unit="rad",
+        description="Joint angles after the step; the shoulder is unbounded, the elbow limited to [-3, 3].",
+    ),
+    StateField(
+        name="joint_velocities",
+        shape=(2,),
+        frame="joint space [shoulder, elbow]",
+        unit="rad/s",
+        description="Joint angular velocities after the step.",
+    ),
+    StateField(
+        name="prev_action",
+        shape=(2,),
+        frame="actuator space [shoulder, elbow]",
+        unit="1 (normalised torque)",
+        description="The action of the previous step; zeros at the first step of an episode.",
+    ),
+    StateField(
+        name="step",
+        shape=(),
+        frame="n/a",
+        unit="steps",
+        description="Steps taken in this episode including this one: 1 at the first step, 50 at the last.",
+    ),
+    StateField(
+        name="episode_steps",
+        shape=(),
+        frame="n/a",
+        unit="steps",
+        description="Length of every episode (50).",
+    ),
+)
+
+ACTION_DOC = (
+    "action: shape (2,), the normalised torque command of [shoulder, elbow] motors in [-1, 1] "
+    "(actuator gear 200); out-of-range actions are clipped before the step."
+)
+
+
+class RewardlessReacher(gym.Wrapper):
+    """Reacher-v5 that returns reward 0 and puts the named state of STATE_FIELDS in info["state"]."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._step = 0
+        self._prev_action = np.zeros(2)
+        self._fingertip = np.zeros(2)
+
+    def _xy(self, body: str) -> np.ndarray:
+        return np.array(self.env.unwrapped.get_body_com(body)[:2], dtype=np.float64)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._step = 0
+        self._prev_action = np.zeros(2)
+        self._fingertip = self._xy("fingertip")
+        return obs, {}
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        obs, _, terminated, truncated, _ = self.env.step(action)
+        data = self.env.unwrapped.data
+        fingertip = self._xy("fingertip")
+        self._step += 1
+        state = {
+            "fingertip_pos": fingertip,
+            "fingertip_vel": (fingertip - self._fingertip) / self.env.unwrapped.dt,
+            "target_pos": self._xy("target"),
+            "joint_angles": np.array(data.qpos[:2], dtype=np.float64),
+            "joint_velocities": np.array(data.qvel[:2], dtype=np.float64),
+            "prev_action": self._prev_action,
+            "step": np.float64(self._step),
+            "episode_steps": np.float64(EPISODE_STEPS),
+        }
+        self._fingertip = fingertip
+        self._prev_action = action
+        return obs, 0.0, terminated, truncated, {"state": state, "action": action}
+
+
+def make_env() -> gym.Env:
+    return RewardlessReacher(gym.make("Reacher-v5", max_episode_steps=EPISODE_STEPS))
+
+
+def final_distance(state: dict[str, np.ndarray]) -> float:
+    return float(np.linalg.norm(state["fingertip_pos"] - state["target_pos"]))
+
+
+def is_success(final_state: dict[str, np.ndarray]) -> bool:
+    """The success predicate, applied to the state after an episode's last step."""
+    return final_distance(final_state) < SUCCESS_DISTANCE
+
+
+def success_rate(policy: Callable[[np.ndarray], np.ndarray], seeds: Sequence[int]) -> float:
+    """The acceptance metric: the share of held-out episodes (one per seed) that end in success.
+
+    All episodes run in lock-step so the policy sees one batch of observations per step; the policy is
+    deterministic (the oracle passes the mean action).
+    """
+    envs = [make_env() for _ in seeds]
+    obs = np.stack([env.reset(seed=int(seed))[0] for env, seed in zip(envs, seeds, strict=True)])
+    final_states: list[dict[str, np.ndarray]] = [{} for _ in envs]
+    for _ in range(EPISODE_STEPS):
+        actions = policy(obs)
+        steps = [env.step(a) for env, a in zip(envs, actions, strict=True)]
+        obs = np.stack([s[0] for s in steps])
+        final_states = [s[4]["state"] for s in steps]
+    for env in envs:
+        env.close()
+    return float(np.mean([is_success(state) for state in final_states]))

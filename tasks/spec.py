@@ -1,0 +1,96 @@
+"""The task contract's data: what a task declares about its state, metric, training and budgets."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+REWARD_CONTRACT = """\
+A candidate is one Python file that defines
+
+    def compute_reward(state: dict[str, numpy.ndarray], action: numpy.ndarray) -> tuple[float, dict[str, float]]
+
+called once per environment step, after the step. `state` maps each field documented in env.py to a
+read-only float64 array of the documented shape (a 0-d array for scalars); `action` is the action the
+environment received. It returns the total reward and its named terms: every term name is an
+identifier (letters, digits, underscores; at most 64 characters), every value is a finite real number,
+and the same names come back on every call. The file may import `math` and `numpy`; it runs alone in
+a sandbox with no network, no files of the project and limits on memory and time."""
+
+
+class Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class StateField(Frozen):
+    """One named array of the state a reward may consume."""
+
+    name: str = Field(description="Key in the state dict.")
+    shape: tuple[int, ...] = Field(description="Array shape; () for a scalar.")
+    frame: str = Field(description="Coordinate frame or 'n/a'.")
+    unit: str = Field(description="Physical unit or '1' for dimensionless.")
+    description: str = Field(description="What the value is, in one sentence.")
+
+    @property
+    def size(self) -> int:
+        size = 1
+        for n in self.shape:
+            size *= n
+        return size
+
+
+class MetricSpec(Frozen):
+    """The fixed acceptance metric F the oracle scores every policy with."""
+
+    key: str = Field(description="Acceptance key: metrics are named <key>_mean/min/max/final.")
+    kind: Literal["success_rate", "negative_error", "negative_delay"] = Field(description="What F measures.")
+    range: tuple[float, float] = Field(description="Closed range F lies in.")
+    higher_is_better: bool = True
+    aggregation: str = Field(description="How episodes are aggregated into one value, in words.")
+    episodes: int = Field(ge=1, description="Held-out evaluation episodes per checkpoint (standard profile).")
+    seed_base: int = Field(description="Evaluation episode i is reset with seed seed_base + i.")
+
+
+class TrainingConfig(Frozen):
+    """The task's fixed RL configuration: the same for every candidate."""
+
+    algorithm: Literal["PPO", "DQN"] = "PPO"
+    policy: str = "MlpPolicy"
+    n_envs: int = Field(1, ge=1, description="Environments stepped together (DummyVecEnv).")
+    normalize_obs: bool = Field(True, description="VecNormalize observations (statistics saved with each checkpoint).")
+    normalize_reward: bool = Field(True, description="VecNormalize the candidate's reward by its return scale.")
+    hyperparameters: dict[str, Any] = Field(default_factory=dict, description="Keyword arguments of the SB3 algorithm.")
+    policy_kwargs: dict[str, Any] = Field(default_factory=dict, description="Keyword arguments of the policy network.")
+    source: str = Field(description="Where the configuration is published.")
+
+
+class BudgetProfile(Frozen):
+    """How much training one candidate gets."""
+
+    timesteps: int = Field(ge=1, description="Environment steps of training (summed over envs).")
+    checkpoints: int = Field(ge=1, description="Checkpoints scored by the metric, evenly spaced; the last is final.")
+    eval_episodes: int = Field(ge=1, description="Held-out episodes per checkpoint.")
+
+
+class TaskSpec(Frozen):
+    """Everything the oracle and the agent are told about one task."""
+
+    id: str
+    title: str
+    description: str = Field(description="The task prompt's description, in our words.")
+    reward_contract: str = REWARD_CONTRACT
+    state: tuple[StateField, ...]
+    action_shape: tuple[int, ...]
+    action_doc: str
+    metric: MetricSpec
+    training: TrainingConfig
+    profiles: dict[str, BudgetProfile]
+    training_seed_note: str = "Training episodes are seeded from the run's seed (a small integer)."
+
+    def profile(self, name: str) -> BudgetProfile:
+        try:
+            return self.profiles[name]
+        except KeyError:
+            known = ", ".join(sorted(self.profiles))
+            raise KeyError(f"task {self.id!r} has no profile {name!r}; known profiles: {known}") from None
