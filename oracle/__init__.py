@@ -2,7 +2,7 @@
 
 from oracle.cache import ResultCache
 from oracle.errors import CandidateFailure, FailureKind, OracleError
-from oracle.evaluate import Progress, evaluate, evaluate_batch
+from oracle.evaluation import Progress, evaluate, evaluate_batch
 from oracle.normalise import code_sha, normalised_code
 from oracle.results import CandidateError, CandidateResult, Series
 from oracle.sandbox import SandboxLimits, namespaces_available

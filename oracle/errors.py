@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from typing import Literal
 
-FailureKind = Literal["syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"]
+FailureKind = Literal[
+    "syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"
+]
 """Named failures of a candidate. `internal` is the oracle's own fault, never the candidate's."""
 
 CACHEABLE_FAILURES: frozenset[str] = frozenset({"syntax", "contract", "exception", "nan_reward", "memory"})

@@ -101,6 +101,7 @@ def train(job: dict[str, Any], events: EventStream) -> None:
     spec = task.spec
     training = spec.training
     budget = spec.profile(job["profile"])
+    total = int(job.get("timesteps") or budget.timesteps)
     seed = int(job["seed"])
     workdir = Path(job["workdir"])
     checkpoint_dir = workdir / "checkpoints"
@@ -141,7 +142,7 @@ def train(job: dict[str, Any], events: EventStream) -> None:
             policy_kwargs=policy_kwargs(training),
             **training.hyperparameters,
         )
-        thresholds = deque(round(budget.timesteps * (k + 1) / budget.checkpoints) for k in range(budget.checkpoints))
+        thresholds = deque(round(total * (k + 1) / budget.checkpoints) for k in range(budget.checkpoints))
         started = time.monotonic()
 
         def checkpoint(timesteps: int) -> None:
@@ -184,12 +185,17 @@ def train(job: dict[str, Any], events: EventStream) -> None:
                 fps = t / max(time.monotonic() - started, 1e-9)
                 terms = "  ".join(f"{k} {v:+.4f}" for k, v in means.items())
                 log.append(f"{t:>9} steps  {fps:6.0f} steps/s  {terms}")
-                events.emit("progress", timesteps=t, total=budget.timesteps)
+                events.emit("progress", timesteps=t, total=total)
 
-        model.learn(total_timesteps=budget.timesteps, callback=Recorder(), progress_bar=False)
+        model.learn(total_timesteps=total, callback=Recorder(), progress_bar=False)
         state["timesteps"] = model.num_timesteps
         checkpoint(model.num_timesteps)
-        events.emit("done", series=series, log=list(log) + _tail(workdir / "reward.log"), timesteps=model.num_timesteps)
+        events.emit(
+            "done",
+            series=series,
+            log=list(log) + _tail(workdir / "reward.log"),
+            timesteps=model.num_timesteps,
+        )
     except CandidateFailure as failure:
         events.emit(
             "failed",
@@ -226,8 +232,15 @@ def main() -> None:
     try:
         train(job, events)
     except Exception:
-        events.emit("failed", kind="internal", message="the learner crashed", traceback=traceback.format_exc(),
-                    series={}, log=[], timesteps=0)
+        events.emit(
+            "failed",
+            kind="internal",
+            message="the learner crashed",
+            traceback=traceback.format_exc(),
+            series={},
+            log=[],
+            timesteps=0,
+        )
 
 
 if __name__ == "__main__":

@@ -30,10 +30,14 @@ class CandidateResult(BaseModel):
     """Score, per-term curves and failure of one candidate reward trained once."""
 
     task: str
-    file: str = Field(description="The candidate's name as given to the oracle (e.g. iteration_001/reward1.py).")
+    file: str = Field(
+        description="The candidate's name as given to the oracle (e.g. iteration_001/reward1.py)."
+    )
     seed: int
     profile: str
-    score: float | None = Field(description="Acceptance metric of the best checkpoint; None if the candidate failed.")
+    score: float | None = Field(
+        description="Acceptance metric of the best checkpoint; None if the candidate failed."
+    )
     metrics: dict[str, float] = Field(
         default_factory=dict,
         description="<acceptance>_{mean,min,max,final} over checkpoints; gpt_reward_* and rew_<term>_* over rollouts.",
@@ -46,6 +50,10 @@ class CandidateResult(BaseModel):
     train_log: str = Field("", description="Tail of the training log and of the reward's own output.")
     code_sha: str = Field(description="Hash of the normalised code (comments and formatting removed).")
     seconds: float = Field(description="Wall time of this evaluation (0 work for a duplicate).")
+    train_seconds: float = Field(0.0, description="Wall time of the learner process (start-up and training).")
+    score_seconds: float = Field(
+        0.0, description="Wall time of the scorer process (every checkpoint's metric)."
+    )
     timesteps: int = Field(0, description="Timesteps trained before the run ended or failed.")
     best_checkpoint: int | None = Field(None, description="Timestep of the checkpoint that gave the score.")
     isolation: str = Field("", description="How the reward worker was sandboxed: namespaces or none.")

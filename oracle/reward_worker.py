@@ -26,10 +26,17 @@ import traceback
 OK, FAILURE = 0, 1
 TERM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 MAX_TERMS = 32
-# Modules a reward may import, loaded before privileges are dropped (the interpreter's own files may be
-# unreadable to the unprivileged user afterwards).
-PRELOADED = ("math", "cmath", "random", "statistics", "functools", "itertools", "collections", "typing",
-             "dataclasses", "numpy", "numpy.linalg", "numpy.random", "numpy.fft")
+# Modules loaded before privileges are dropped: the interpreter's own files may be unreadable to the
+# unprivileged user afterwards (a Python under /root, say), so a reward can import these and numpy only.
+# Loading them costs about 0.1 s; the sandbox, not this list, is what confines the code.
+PRELOADED = (
+    "math cmath random statistics functools itertools collections collections.abc typing dataclasses "
+    "operator heapq bisect decimal fractions numbers string textwrap re json copy enum types warnings "
+    "weakref abc contextlib traceback time datetime struct array io os sys glob fnmatch pathlib shutil "
+    "tempfile pickle inspect ast hashlib base64 secrets uuid queue select errno stat platform signal "
+    "socket subprocess threading ctypes importlib importlib.util logging resource encodings.idna "
+    "numpy numpy.linalg numpy.random numpy.fft"
+).split()
 
 
 class Failure(Exception):
@@ -109,12 +116,14 @@ def load(code, filename):
         compiled = compile(code, filename, "exec")
     except SyntaxError as exc:
         where = f"line {exc.lineno}" if exc.lineno else "unknown line"
-        raise Failure("syntax", f"{exc.msg} ({filename}, {where})", "".join(traceback.format_exception_only(exc)))
+        raise Failure(
+            "syntax", f"{exc.msg} ({filename}, {where})", "".join(traceback.format_exception_only(exc))
+        ) from None
     namespace = {"__name__": "candidate_reward", "__file__": filename}
     try:
         exec(compiled, namespace)
     except BaseException as exc:
-        raise classify(exc, filename, "while loading the file")
+        raise classify(exc, filename, "while loading the file") from None
     fn = namespace.get("compute_reward")
     if not callable(fn):
         raise Failure("contract", "the file defines no function compute_reward(state, action)")
@@ -123,7 +132,9 @@ def load(code, filename):
     try:
         inspect.signature(fn).bind(None, None)
     except TypeError:
-        raise Failure("contract", "compute_reward must accept two positional arguments: (state, action)")
+        raise Failure(
+            "contract", "compute_reward must accept two positional arguments: (state, action)"
+        ) from None
     except ValueError:
         pass
     return fn
@@ -156,21 +167,46 @@ def serve(fn, init, inp, out, filename):
             try:
                 value = fn(state, action)
             except BaseException as exc:
-                raise classify(exc, filename, "in compute_reward")
+                raise classify(exc, filename, "in compute_reward") from None
             total, terms = check_output(value)
             if names is None:
                 names = list(terms)
                 names_json = json.dumps(names).encode()
                 results = np.empty((n_envs, 1 + len(names)))
             elif list(terms) != names:
-                raise Failure("contract", f"compute_reward returned terms {sorted(terms)} after {sorted(names)}: "
-                              "the term names must be the same on every call")
+                raise Failure(
+                    "contract",
+                    f"compute_reward returned terms {sorted(terms)} after {sorted(names)}: "
+                    "the term names must be the same on every call",
+                )
             results[i, 0] = total
             results[i, 1:] = [terms[n] for n in names]
         send(out, OK, struct.pack("<I", len(names_json)) + names_json + results.tobytes())
 
 
+def stand_in_for_init():
+    """In a fresh PID namespace this process is init, which ignores its own signals and must reap
+    orphans. Fork the real worker below it; init waits, then exits with the worker's status (128 + the
+    signal's number when a signal killed it), and the kernel kills what is left in the namespace."""
+    if os.getpid() != 1:
+        return
+    worker = os.fork()
+    if worker == 0:
+        return
+    for fd in (0, 1):
+        os.close(fd)
+    while True:
+        try:
+            pid, status = os.wait()
+        except ChildProcessError:
+            os._exit(70)
+        if pid == worker:
+            code = os.waitstatus_to_exitcode(status)
+            os._exit(128 - code if code < 0 else code)
+
+
 def main():
+    stand_in_for_init()
     inp = os.fdopen(os.dup(0), "rb", buffering=0)
     out = os.fdopen(os.dup(1), "wb", buffering=0)
     devnull = os.open(os.devnull, os.O_RDONLY)

@@ -38,9 +38,15 @@ from oracle.errors import CandidateFailure
 WORKER_SCRIPT = Path(__file__).with_name("reward_worker.py")
 PR_SET_PDEATHSIG = 1
 PR_SET_CHILD_SUBREAPER = 36
-SAFE_ENV = {"PATH": "/usr/local/bin:/usr/bin:/bin", "LANG": "C.UTF-8", "PYTHONHASHSEED": "0",
-            "PYTHONDONTWRITEBYTECODE": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-            "MKL_NUM_THREADS": "1"}
+SAFE_ENV = {
+    "PATH": "/usr/local/bin:/usr/bin:/bin",
+    "LANG": "C.UTF-8",
+    "PYTHONHASHSEED": "0",
+    "PYTHONDONTWRITEBYTECODE": "1",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
 
 
 @dataclass(frozen=True)
@@ -77,7 +83,7 @@ def namespaces_available() -> bool:
         return False
     try:
         pwd.getpwnam("nobody")
-        probe = subprocess.run(_unshare_prefix() + ["true"], capture_output=True, timeout=10)
+        probe = subprocess.run([*_unshare_prefix(), "true"], capture_output=True, timeout=10)
     except (KeyError, OSError, subprocess.TimeoutExpired):
         return False
     return probe.returncode == 0
@@ -275,7 +281,9 @@ class RewardWorker:
             left = deadline - time.monotonic()
             if left <= 0 or not select.select([fd], [], [], left)[0]:
                 self.close()
-                raise CandidateFailure("timeout", f"the reward took longer than {self._limit_for(doing)} s {doing}")
+                raise CandidateFailure(
+                    "timeout", f"the reward took longer than {self._limit_for(doing):g} s {doing}"
+                )
             chunk = os.read(fd, n - got)
             if not chunk:
                 raise self._death(doing)
@@ -290,11 +298,17 @@ class RewardWorker:
         proc = self._proc
         code = proc.wait() if proc is not None else None
         self.close()
+        if code is not None and code > 128 and self.isolation == "namespaces":
+            code = 128 - code  # the namespace's init reports a signal as 128 + its number
         if code is not None and code < 0:
             sig = signal.Signals(-code)
             if sig == signal.SIGXCPU:
-                return CandidateFailure("timeout", f"the reward worker used up its {self.limits.cpu_seconds} s of CPU time")
+                return CandidateFailure(
+                    "timeout", f"the reward worker used up its {self.limits.cpu_seconds} s of CPU time"
+                )
             if sig == signal.SIGXFSZ:
-                return CandidateFailure("killed", f"the reward wrote more than {self.limits.file_mb} MB to a file")
+                return CandidateFailure(
+                    "killed", f"the reward wrote more than {self.limits.file_mb} MB to a file"
+                )
             return CandidateFailure("killed", f"the reward worker was killed by {sig.name} {doing}")
         return CandidateFailure("killed", f"the reward worker exited (status {code}) {doing}")

@@ -37,7 +37,9 @@ def _check_state(task_id: str, spec: TaskSpec, state: object) -> dict[str, np.nd
     declared = {f.name: f for f in spec.state}
     if set(state) != set(declared):
         missing, extra = sorted(set(declared) - set(state)), sorted(set(state) - set(declared))
-        raise _fail(task_id, f"info['state'] keys differ from the spec: missing {missing}, undeclared {extra}")
+        raise _fail(
+            task_id, f"info['state'] keys differ from the spec: missing {missing}, undeclared {extra}"
+        )
     out = {}
     for name, field in declared.items():
         value = np.asarray(state[name], dtype=np.float64)
@@ -89,13 +91,17 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
             action = env.action_space.sample()
             _, reward, terminated, truncated, info = env.step(action)
             if reward != 0:
-                raise _fail(task_id, f"the env returned reward {reward} at step {step}: it must be rewardless (0)")
+                raise _fail(
+                    task_id, f"the env returned reward {reward} at step {step}: it must be rewardless (0)"
+                )
             state = _check_state(task_id, spec, info.get("state"))
             for label, reward_fn in rewards.items():
                 try:
                     total, terms = check_output(reward_fn(state, np.asarray(action, dtype=np.float64)))
                 except ContractViolation as exc:
-                    raise _fail(task_id, f"the {label} reward broke the contract at step {step}: {exc}") from exc
+                    raise _fail(
+                        task_id, f"the {label} reward broke the contract at step {step}: {exc}"
+                    ) from exc
                 if not is_finite(total, terms):
                     raise _fail(task_id, f"the {label} reward returned a non-finite value at step {step}")
                 names = term_names.setdefault(label, set(terms))

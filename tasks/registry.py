@@ -32,5 +32,7 @@ def make(task_id: str) -> Task:
     factory = getattr(importlib.import_module(module_name), attr)
     task = factory()
     if not isinstance(task, Task):
-        raise TaskCheckError(f"{entry_point} did not build a Task (needs spec, root, make_env, evaluate_policy)")
+        raise TaskCheckError(
+            f"{entry_point} did not build a Task (needs spec, root, make_env, evaluate_policy)"
+        )
     return task

@@ -58,10 +58,18 @@ class TrainingConfig(Frozen):
     algorithm: Literal["PPO", "DQN"] = "PPO"
     policy: str = "MlpPolicy"
     n_envs: int = Field(1, ge=1, description="Environments stepped together (DummyVecEnv).")
-    normalize_obs: bool = Field(True, description="VecNormalize observations (statistics saved with each checkpoint).")
-    normalize_reward: bool = Field(True, description="VecNormalize the candidate's reward by its return scale.")
-    hyperparameters: dict[str, Any] = Field(default_factory=dict, description="Keyword arguments of the SB3 algorithm.")
-    policy_kwargs: dict[str, Any] = Field(default_factory=dict, description="Keyword arguments of the policy network.")
+    normalize_obs: bool = Field(
+        True, description="VecNormalize observations (statistics saved with each checkpoint)."
+    )
+    normalize_reward: bool = Field(
+        True, description="VecNormalize the candidate's reward by its return scale."
+    )
+    hyperparameters: dict[str, Any] = Field(
+        default_factory=dict, description="Keyword arguments of the SB3 algorithm."
+    )
+    policy_kwargs: dict[str, Any] = Field(
+        default_factory=dict, description="Keyword arguments of the policy network."
+    )
     source: str = Field(description="Where the configuration is published.")
 
 
@@ -69,7 +77,9 @@ class BudgetProfile(Frozen):
     """How much training one candidate gets."""
 
     timesteps: int = Field(ge=1, description="Environment steps of training (summed over envs).")
-    checkpoints: int = Field(ge=1, description="Checkpoints scored by the metric, evenly spaced; the last is final.")
+    checkpoints: int = Field(
+        ge=1, description="Checkpoints scored by the metric, evenly spaced; the last is final."
+    )
     eval_episodes: int = Field(ge=1, description="Held-out episodes per checkpoint.")
 
 

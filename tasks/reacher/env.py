@@ -106,7 +106,7 @@ class RewardlessReacher(gym.Wrapper):
         return np.array(self.env.unwrapped.get_body_com(body)[:2], dtype=np.float64)
 
     def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
+        obs, _ = self.env.reset(**kwargs)
         self._step = 0
         self._prev_action = np.zeros(2)
         self._fingertip = self._xy("fingertip")

@@ -1,8 +1,8 @@
 """evaluate(): train one candidate reward and score it. Three fresh processes per candidate.
 
-  learner  (python -m oracle.learner)  trusted: env, SB3, checkpoints; starts the reward worker
-  worker   (oracle/reward_worker.py)   untrusted: the candidate file alone, sandboxed
-  scorer   (python -m oracle.scorer)   trusted, clean: checkpoint weights in, metric out
+learner  (python -m oracle.learner)  trusted: env, SB3, checkpoints; starts the reward worker
+worker   (oracle/reward_worker.py)   untrusted: the candidate file alone, sandboxed
+scorer   (python -m oracle.scorer)   trusted, clean: checkpoint weights in, metric out
 """
 
 from __future__ import annotations
@@ -29,7 +29,12 @@ from oracle.sandbox import SandboxLimits
 Progress = Callable[[str, int, int], None]
 """progress(file, timesteps done, timesteps total), called from the thread that runs the candidate."""
 
-TRUSTED_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONHASHSEED": "0"}
+TRUSTED_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "PYTHONHASHSEED": "0",
+}
 _PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)
 
 
@@ -86,9 +91,11 @@ def evaluate(
     cache: ResultCache | None = None,
     progress: Progress | None = None,
     keep_policy: Path | None = None,
+    timesteps: int | None = None,
 ) -> CandidateResult:
     """Train the task's fixed configuration on `code`'s reward and score the best checkpoint.
 
+    `timesteps` overrides the profile's training budget (checkpoints and episodes stay the profile's).
     A failing candidate comes back with `score=None` and a named `error`; this function raises only for
     a bad invocation (unknown task or profile).
     """
@@ -96,9 +103,11 @@ def evaluate(
     task = tasks.make(task_id)
     spec = task.spec
     budget = spec.profile(profile)
+    # A custom budget is another profile as far as results and the cache are concerned.
+    label = profile if timesteps in (None, budget.timesteps) else f"{profile}-{timesteps}"
     sha = code_sha(code)
     if cache is not None:
-        cached = cache.get(task_id, profile, seed, sha)
+        cached = cache.get(task_id, label, seed, sha)
         if cached is not None:
             return cached.model_copy(
                 update={"file": file, "duplicate": True, "seconds": time.monotonic() - started}
@@ -124,10 +133,12 @@ def evaluate(
             "filename": file,
             "seed": seed,
             "profile": profile,
+            "timesteps": timesteps or budget.timesteps,
             "workdir": str(workdir),
             "limits": dataclasses.asdict(limits),
         }
         status = _run_child("oracle.learner", job, workdir / "learner.log", on_learner)
+        train_seconds = time.monotonic() - started
         outcome = learner_events.get("done") or learner_events.get("failed")
         isolation = learner_events.get("isolation", {}).get("isolation", "")
         if outcome is None:
@@ -146,21 +157,36 @@ def evaluate(
             "task": task_id,
             "file": file,
             "seed": seed,
-            "profile": profile,
+            "profile": label,
             "code_sha": sha,
             "train_log": "\n".join(outcome["log"]),
             "timesteps": outcome["timesteps"],
             "isolation": isolation,
+            "train_seconds": train_seconds,
         }
         if outcome["event"] == "failed":
-            error = CandidateError(kind=outcome["kind"], message=outcome["message"], traceback=outcome["traceback"])
+            error = CandidateError(
+                kind=outcome["kind"], message=outcome["message"], traceback=outcome["traceback"]
+            )
             result = CandidateResult(
-                **base, score=None, error=error, series=series, metrics=_summaries(series),
+                **base,
+                score=None,
+                error=error,
+                series=series,
+                metrics=_summaries(series),
                 seconds=time.monotonic() - started,
             )
         else:
-            result = _score(task, base, series, learner_events["checkpoints"], budget.eval_episodes, workdir,
-                            started, keep_policy)
+            result = _score(
+                task,
+                base,
+                series,
+                learner_events["checkpoints"],
+                budget.eval_episodes,
+                workdir,
+                started,
+                keep_policy,
+            )
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
     if cache is not None:
@@ -180,15 +206,23 @@ def _score(task, base, series, checkpoints, episodes, workdir, started, keep_pol
             failure.update(event)
 
     job = {"task": base["task"], "checkpoints": checkpoints, "episodes": episodes}
+    scoring_started = time.monotonic()
     status = _run_child("oracle.scorer", job, workdir / "scorer.log", on_scorer)
+    base = {**base, "score_seconds": time.monotonic() - scoring_started}
     if failure or status != 0 or len(scored) != len(checkpoints):
         error = CandidateError(
             kind="internal",
             message="the scorer failed: the candidate trained but could not be scored",
             traceback=failure.get("traceback") or _tail(workdir / "scorer.log"),
         )
-        return CandidateResult(**base, score=None, error=error, series=series, metrics=_summaries(series),
-                               seconds=time.monotonic() - started)
+        return CandidateResult(
+            **base,
+            score=None,
+            error=error,
+            series=series,
+            metrics=_summaries(series),
+            seconds=time.monotonic() - started,
+        )
     steps = sorted(scored)
     series = {**series, key: Series(timesteps=steps, values=[scored[t] for t in steps])}
     best = max(steps, key=lambda t: (scored[t], t))
@@ -197,7 +231,11 @@ def _score(task, base, series, checkpoints, episodes, workdir, started, keep_pol
         source = next(c["path"] for c in checkpoints if c["timesteps"] == best)
         shutil.copyfile(source, keep_policy)
     return CandidateResult(
-        **base, score=scored[best], best_checkpoint=best, series=series, metrics=_summaries(series),
+        **base,
+        score=scored[best],
+        best_checkpoint=best,
+        series=series,
+        metrics=_summaries(series),
         seconds=time.monotonic() - started,
     )
 
@@ -212,6 +250,7 @@ def evaluate_batch(
     limits: SandboxLimits | None = None,
     cache: ResultCache | None = None,
     progress: Progress | None = None,
+    timesteps: int | None = None,
 ) -> list[CandidateResult]:
     """Evaluate a round's candidates, given as (file, code), concurrently; one child per candidate.
 
@@ -225,8 +264,16 @@ def evaluate_batch(
     with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
         futures = {
             index: pool.submit(
-                evaluate, task_id, candidates[index][1], seed, profile,
-                file=candidates[index][0], limits=limits, cache=cache, progress=progress,
+                evaluate,
+                task_id,
+                candidates[index][1],
+                seed,
+                profile,
+                file=candidates[index][0],
+                limits=limits,
+                cache=cache,
+                progress=progress,
+                timesteps=timesteps,
             )
             for index in unique
         }
@@ -237,5 +284,7 @@ def evaluate_batch(
         if original == index:
             results.append(done[index])
         else:
-            results.append(done[original].model_copy(update={"file": file, "duplicate": True, "seconds": 0.0}))
+            results.append(
+                done[original].model_copy(update={"file": file, "duplicate": True, "seconds": 0.0})
+            )
     return results

@@ -1,0 +1,1 @@
+"""The trusted host: schedule, round loop, budget, journal and the `arbo` command line."""

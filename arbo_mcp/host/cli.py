@@ -1,0 +1,136 @@
+"""The `arbo` command line (trusted side)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from rich.table import Table
+
+import tasks
+
+err = Console(stderr=True)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def main() -> None:
+    """arbo: discover RL reward functions with an agent as the optimiser."""
+
+
+def _task(task_id: str) -> tasks.Task:
+    try:
+        return tasks.make(task_id)
+    except tasks.UnknownTaskError as exc:
+        raise click.BadParameter(str(exc), param_hint="--task") from None
+
+
+@main.command("tasks")
+def list_tasks() -> None:
+    """List the registered tasks with their metric and budget profiles."""
+    table = Table("task", "metric", "range", "profiles (timesteps)")
+    for task_id in tasks.registered():
+        spec = _task(task_id).spec
+        profiles = ", ".join(f"{name} {p.timesteps:,}" for name, p in spec.profiles.items())
+        table.add_row(
+            task_id, spec.metric.key, f"[{spec.metric.range[0]:g}, {spec.metric.range[1]:g}]", profiles
+        )
+    Console().print(table)
+
+
+@main.command()
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--task", "task_id", required=True, help="Registered task id (see `arbo tasks`).")
+@click.option("--profile", default="standard", show_default=True, help="Budget profile of the task.")
+@click.option("--seed", default=0, show_default=True, help="Training seed.")
+@click.option("--timesteps", type=click.IntRange(min=1), help="Override the profile's training timesteps.")
+@click.option(
+    "--cache", type=click.Path(file_okay=False, path_type=Path), help="Result cache directory (dedupe)."
+)
+@click.option(
+    "--json", "as_json", is_flag=True, help="Print the CandidateResult as one JSON object on stdout."
+)
+def evaluate(
+    file: Path,
+    task_id: str,
+    profile: str,
+    seed: int,
+    timesteps: int | None,
+    cache: Path | None,
+    as_json: bool,
+) -> None:
+    """Train the task's fixed configuration on the reward in FILE and score it.
+
+    A candidate that fails (syntax, contract, exception, nan_reward, timeout, memory, killed) still
+    exits 0: the oracle worked and reports the named failure.
+    """
+    import oracle
+
+    spec = _task(task_id).spec
+    if profile not in spec.profiles:
+        raise click.BadParameter(
+            f"task {task_id!r} has profiles {', '.join(spec.profiles)}", param_hint="--profile"
+        )
+    try:
+        code = file.read_text()
+    except UnicodeDecodeError:
+        raise click.BadParameter(f"{file} is not a UTF-8 text file", param_hint="FILE") from None
+    total = timesteps or spec.profiles[profile].timesteps
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=err, transient=True) as bar:
+        job = bar.add_task(f"training {file.name}", total=total)
+        result = oracle.evaluate(
+            task_id,
+            code,
+            seed,
+            profile,
+            file=file.name,
+            timesteps=timesteps,
+            cache=oracle.ResultCache(cache) if cache else None,
+            progress=lambda _, done, _total: bar.update(job, completed=done),
+        )
+    if as_json:
+        sys.stdout.write(result.model_dump_json() + "\n")
+        return
+    _print_result(result, spec.metric.key)
+
+
+def _print_result(result, key: str) -> None:
+    out = Console()
+    if result.error is not None:
+        out.print(f"[bold red]{result.file}: failed ({result.error.kind})[/] {result.error.message}")
+        if result.error.traceback:
+            out.print(result.error.traceback, markup=False, highlight=False)
+    else:
+        tag = " (duplicate: not retrained)" if result.duplicate else ""
+        out.print(
+            f"[bold]{result.file}[/]: {key} = [bold green]{result.score:.3f}[/] "
+            f"(best checkpoint at {result.best_checkpoint:,} of {result.timesteps:,} timesteps){tag}"
+        )
+    names = [k for k in result.series if k != key] + ([key] if key in result.series else [])
+    if names:
+        table = Table("series", "mean", "min", "max", "final")
+        for name in names:
+            m = result.metrics
+            table.add_row(name, *(f"{m[f'{name}_{s}']:+.4f}" for s in ("mean", "min", "max", "final")))
+        out.print(table)
+    out.print(
+        f"{result.seconds:.1f} s ({result.train_seconds:.1f} s training, {result.score_seconds:.1f} s scoring), "
+        f"seed {result.seed}, profile {result.profile}, sandbox {result.isolation or 'n/a'}, code {result.code_sha[:12]}"
+    )

@@ -1,0 +1,45 @@
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+import oracle
+
+ROOT = Path(__file__).resolve().parent.parent
+REFERENCE = (ROOT / "tasks" / "reacher" / "reference_reward.py").read_text()
+SPARSE = (ROOT / "tasks" / "reacher" / "sparse_reward.py").read_text()
+
+# Tight limits keep the hostile candidates' tests short; training-length limits stay the defaults'.
+TIGHT = oracle.SandboxLimits(call_seconds=3.0, load_seconds=10.0, memory_mb=768)
+
+
+def quick(code: str, file: str = "reward1.py", **kwargs) -> oracle.CandidateResult:
+    """One real evaluation of `code` on Reacher's quick profile."""
+    kwargs.setdefault("limits", TIGHT)
+    return oracle.evaluate("reacher", code, seed=0, profile="quick", file=file, **kwargs)
+
+
+@pytest.fixture(scope="session")
+def reference_result() -> oracle.CandidateResult:
+    return quick(REFERENCE, file="reference_reward.py")
+
+
+def processes_with(marker: str) -> list[int]:
+    """Pids whose command line contains `marker`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                cmdline = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            except OSError:
+                continue
+            if marker in cmdline:
+                found.append(int(entry))
+    return found
+
+
+needs_namespaces = pytest.mark.skipif(
+    not oracle.namespaces_available(), reason="needs root and util-linux unshare (namespaces sandbox)"
+)
