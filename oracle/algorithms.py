@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -40,7 +42,20 @@ def fresh_policy(training: TrainingConfig, observation_space, action_space) -> t
     return policy
 
 
-def pin_threads() -> None:
-    # Measured here: one trainer per core with one torch thread beats two threads.
+def current_cpu() -> int:
+    stat = Path("/proc/self/stat").read_text()
+    return int(stat[stat.rindex(")") + 2 :].split()[36])  # field 39, "processor"
+
+
+def pin(cpu: int | None) -> int:
+    """One torch thread, and this process (with the reward worker it starts) on one CPU.
+
+    Measured here: one trainer per core with one torch thread beats two threads; and a learner and its
+    reward worker on the same CPU trade a step's rewards in ~25 us, against ~200 us when the worker
+    must be woken on an idle CPU. `cpu=None` keeps the CPU the scheduler started us on.
+    """
     torch.set_num_threads(1)
     torch.set_num_interop_threads(1)
+    cpu = current_cpu() if cpu is None else cpu
+    os.sched_setaffinity(0, {cpu})
+    return cpu

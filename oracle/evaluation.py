@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import queue
 import shutil
 import subprocess
 import sys
@@ -92,10 +93,12 @@ def evaluate(
     progress: Progress | None = None,
     keep_policy: Path | None = None,
     timesteps: int | None = None,
+    cpu: int | None = None,
 ) -> CandidateResult:
     """Train the task's fixed configuration on `code`'s reward and score the best checkpoint.
 
     `timesteps` overrides the profile's training budget (checkpoints and episodes stay the profile's).
+    `cpu` pins the candidate's processes to one CPU (default: the one the learner starts on).
     A failing candidate comes back with `score=None` and a named `error`; this function raises only for
     a bad invocation (unknown task or profile).
     """
@@ -136,6 +139,7 @@ def evaluate(
             "timesteps": timesteps or budget.timesteps,
             "workdir": str(workdir),
             "limits": dataclasses.asdict(limits),
+            "cpu": cpu,
         }
         status = _run_child("oracle.learner", job, workdir / "learner.log", on_learner)
         train_seconds = time.monotonic() - started
@@ -186,6 +190,7 @@ def evaluate(
                 workdir,
                 started,
                 keep_policy,
+                cpu,
             )
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
@@ -194,7 +199,7 @@ def evaluate(
     return result
 
 
-def _score(task, base, series, checkpoints, episodes, workdir, started, keep_policy) -> CandidateResult:
+def _score(task, base, series, checkpoints, episodes, workdir, started, keep_policy, cpu) -> CandidateResult:
     key = task.spec.metric.key
     scored: dict[int, float] = {}
     failure: dict[str, Any] = {}
@@ -205,7 +210,7 @@ def _score(task, base, series, checkpoints, episodes, workdir, started, keep_pol
         elif event["event"] == "failed":
             failure.update(event)
 
-    job = {"task": base["task"], "checkpoints": checkpoints, "episodes": episodes}
+    job = {"task": base["task"], "checkpoints": checkpoints, "episodes": episodes, "cpu": cpu}
     scoring_started = time.monotonic()
     status = _run_child("oracle.scorer", job, workdir / "scorer.log", on_scorer)
     base = {**base, "score_seconds": time.monotonic() - scoring_started}
@@ -261,23 +266,34 @@ def evaluate_batch(
     for index, (_, code) in enumerate(candidates):
         first.setdefault(code_sha(code), index)
     unique = sorted(set(first.values()))
-    with ThreadPoolExecutor(max_workers=workers or os.cpu_count() or 1) as pool:
-        futures = {
-            index: pool.submit(
-                evaluate,
+    slots = workers or len(os.sched_getaffinity(0))
+    # Each concurrent candidate gets a CPU of its own, for its learner, worker and scorer together.
+    cpus: queue.SimpleQueue[int] = queue.SimpleQueue()
+    allowed = sorted(os.sched_getaffinity(0))
+    for k in range(slots):
+        cpus.put(allowed[k % len(allowed)])
+
+    def run(index: int) -> CandidateResult:
+        cpu = cpus.get()
+        try:
+            file, code = candidates[index]
+            return evaluate(
                 task_id,
-                candidates[index][1],
+                code,
                 seed,
                 profile,
-                file=candidates[index][0],
+                file=file,
                 limits=limits,
                 cache=cache,
                 progress=progress,
                 timesteps=timesteps,
+                cpu=cpu,
             )
-            for index in unique
-        }
-        done = {index: future.result() for index, future in futures.items()}
+        finally:
+            cpus.put(cpu)
+
+    with ThreadPoolExecutor(max_workers=slots) as pool:
+        done = dict(zip(unique, pool.map(run, unique), strict=True))
     results = []
     for index, (file, code) in enumerate(candidates):
         original = first[code_sha(code)]

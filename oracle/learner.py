@@ -21,6 +21,7 @@ import numpy as np
 
 from oracle.errors import CandidateFailure
 from oracle.sandbox import RewardWorker, SandboxLimits, set_parent_death_signal
+from tasks.state import STATE_KEY, unpack
 
 LOG_LINES = 40
 
@@ -36,14 +37,14 @@ class EventStream:
         self._out.write(json.dumps({"event": event, **fields}) + "\n")
 
 
-def make_relay(venv, worker: RewardWorker, fields):
+def make_relay(venv, worker: RewardWorker, spec):
     """A VecEnvWrapper that replaces the (zero) env reward by the candidate's, one batch per step."""
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
     class RewardRelay(VecEnvWrapper):
         def __init__(self) -> None:
             super().__init__(venv)
-            self.sums: dict[str, float] = {}
+            self.sums: np.ndarray | None = None
             self.count = 0
 
         def reset(self):
@@ -51,40 +52,37 @@ def make_relay(venv, worker: RewardWorker, fields):
 
         def step_wait(self):
             obs, _, dones, infos = self.venv.step_wait()
-            batch = np.stack([_flatten(info, fields) for info in infos])
-            rewards, terms = worker.compute(batch)
-            _check_finite(rewards, terms, infos)
-            self.count += len(rewards)
-            self.sums["gpt_reward"] = self.sums.get("gpt_reward", 0.0) + float(rewards.sum())
-            for name, values in terms.items():
-                key = f"rew_{name}"
-                self.sums[key] = self.sums.get(key, 0.0) + float(values.sum())
-            return obs, rewards.astype(np.float32), dones, infos
+            batch = np.stack([info[STATE_KEY] for info in infos])
+            values = worker.compute(batch)
+            if not np.isfinite(values).all():
+                raise _non_finite(values, worker.term_names, batch, spec)
+            sums = values.sum(axis=0)
+            self.sums = sums if self.sums is None else self.sums + sums
+            self.count += len(values)
+            return obs, values[:, 0].astype(np.float32), dones, infos
 
         def take_means(self) -> dict[str, float]:
-            means = {k: v / self.count for k, v in self.sums.items()} if self.count else {}
-            self.sums, self.count = {}, 0
+            """Per-step means of the total and each term since the last call."""
+            if not self.count:
+                return {}
+            keys = ["gpt_reward", *(f"rew_{name}" for name in worker.term_names)]
+            means = dict(zip(keys, (self.sums / self.count).tolist(), strict=True))
+            self.sums, self.count = None, 0
             return means
 
     return RewardRelay()
 
 
-def _flatten(info: dict, fields) -> np.ndarray:
-    state = info["state"]
-    parts = [np.asarray(state[name], dtype=np.float64).ravel() for name, _ in fields]
-    parts.append(np.asarray(info["action"], dtype=np.float64).ravel())
-    return np.concatenate(parts)
-
-
-def _check_finite(rewards: np.ndarray, terms: dict[str, np.ndarray], infos) -> None:
-    bad = [("the total", rewards)] + [(f"term {n!r}", v) for n, v in terms.items()]
-    for what, values in bad:
-        if not np.all(np.isfinite(values)):
-            env = int(np.flatnonzero(~np.isfinite(values))[0])
-            state = {k: np.asarray(v).tolist() for k, v in infos[env]["state"].items()}
-            raise CandidateFailure(
-                "nan_reward", f"{what} was {values[env]} at episode step {state.get('step')}; state: {state}"
-            )
+def _non_finite(values: np.ndarray, names: list[str], batch: np.ndarray, spec) -> CandidateFailure:
+    env, column = (int(i) for i in np.argwhere(~np.isfinite(values))[0])
+    what = "the total" if column == 0 else f"term {names[column - 1]!r}"
+    state, action = unpack(spec.state, spec.action_shape, batch[env])
+    shown = {k: v.tolist() for k, v in state.items()}
+    return CandidateFailure(
+        "nan_reward",
+        f"{what} was {values[env, column]} at episode step {shown.get('step')}; state: {shown}; "
+        f"action: {action.tolist()}",
+    )
 
 
 def train(job: dict[str, Any], events: EventStream) -> None:
@@ -94,9 +92,9 @@ def train(job: dict[str, Any], events: EventStream) -> None:
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     import tasks
-    from oracle.algorithms import algorithm_class, pin_threads, policy_kwargs
+    from oracle.algorithms import algorithm_class, pin, policy_kwargs
 
-    pin_threads()
+    pin(job.get("cpu"))
     task = tasks.make(job["task"])
     spec = task.spec
     training = spec.training
@@ -126,7 +124,7 @@ def train(job: dict[str, Any], events: EventStream) -> None:
     try:
         worker.start()
         venv = DummyVecEnv([task.make_env for _ in range(training.n_envs)])
-        relay = make_relay(venv, worker, fields)
+        relay = make_relay(venv, worker, spec)
         env = VecNormalize(
             relay,
             norm_obs=training.normalize_obs,

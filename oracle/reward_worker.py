@@ -6,9 +6,10 @@ and speaks a small binary protocol over the worker's stdin and stdout:
 
   learner -> worker   u32 length + JSON init message, then one frame per vectorised step: the float64
                       state-and-action batch, n_envs rows of (state fields..., action), fixed length.
-  worker -> learner   u8 kind + u32 length + payload. kind 0 (ready / result): u32 length + JSON term
-                      names, then float64 n_envs x (total, terms...). kind 1 (failure): JSON with the
-                      failure's kind, message and the candidate's traceback.
+  worker -> learner   u8 kind + u32 length + payload. kind 0 (ready, or the first result): u32 length
+                      + JSON term names, then float64 n_envs x (total, terms...); kind 2 (every later
+                      result): the floats alone, the names being the same; kind 1 (failure): JSON with
+                      the failure's kind, message and the candidate's traceback.
 
 The output rules repeat those of tasks/contract.py, since this file may import nothing of ours.
 """
@@ -23,13 +24,13 @@ import struct
 import sys
 import traceback
 
-OK, FAILURE = 0, 1
+OK, FAILURE, VALUES = 0, 1, 2
 TERM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 MAX_TERMS = 32
 # Modules loaded before privileges are dropped: the interpreter's own files may be unreadable to the
 # unprivileged user afterwards (a Python under /root, say), so a reward can import these and numpy only.
 # Loading them costs about 0.1 s; the sandbox, not this list, is what confines the code.
-PRELOADED = (
+PRELOADED = (  # noqa: SIM905 - a word list reads better than a 60-item literal
     "math cmath random statistics functools itertools collections collections.abc typing dataclasses "
     "operator heapq bisect decimal fractions numbers string textwrap re json copy enum types warnings "
     "weakref abc contextlib traceback time datetime struct array io os sys glob fnmatch pathlib shutil "
@@ -45,20 +46,21 @@ class Failure(Exception):
         self.kind, self.message, self.tb = kind, message, tb
 
 
-def read_exact(stream, n):
-    buf = bytearray(n)
+def read_exact(fd, n, buf=None):
+    buf = bytearray(n) if buf is None else buf
     view, got = memoryview(buf), 0
     while got < n:
-        k = stream.readinto(view[got:])
+        k = os.readv(fd, [view[got:]])
         if not k:
             raise EOFError
         got += k
     return buf
 
 
-def send(stream, kind, payload):
-    stream.write(struct.pack("<BI", kind, len(payload)) + payload)
-    stream.flush()
+def send(fd, kind, payload):
+    data = struct.pack("<BI", kind, len(payload)) + payload
+    while data:
+        data = data[os.write(fd, data) :]
 
 
 def candidate_traceback(exc, filename):
@@ -75,6 +77,8 @@ def classify(exc, filename, where):
 
 
 def real(value, what):
+    if type(value) is float:  # the common case, checked first: this runs on every step
+        return value
     if hasattr(value, "shape") and getattr(value, "size", 0) == 1 and hasattr(value, "reshape"):
         value = value.reshape(()).item()
     if isinstance(value, bool) or type(value).__name__ == "bool_" or not isinstance(value, numbers.Real):
@@ -82,21 +86,33 @@ def real(value, what):
     return float(value)
 
 
-def check_output(value):
-    if not isinstance(value, tuple) or len(value) != 2:
+def check_names(terms):
+    if len(terms) > MAX_TERMS:
+        raise Failure("contract", f"at most {MAX_TERMS} terms, got {len(terms)}")
+    for name in terms:
+        if not isinstance(name, str) or not TERM_NAME.match(name):
+            raise Failure("contract", f"term name {name!r} must be an identifier of at most 64 characters")
+    return list(terms)
+
+
+def check_output(value, names):
+    """(total, [term values in the order of names]) from compute_reward's return value; names=None on
+    the first call, when the term names are checked and fixed."""
+    if type(value) is not tuple or len(value) != 2:
         raise Failure("contract", "compute_reward must return a tuple (total, terms)")
     total, terms = value
     total = real(total, "the total reward")
     if not isinstance(terms, dict):
         raise Failure("contract", f"terms must be a dict of name -> float, got {type(terms).__name__}")
-    if len(terms) > MAX_TERMS:
-        raise Failure("contract", f"at most {MAX_TERMS} terms, got {len(terms)}")
-    out = {}
-    for name, term in terms.items():
-        if not isinstance(name, str) or not TERM_NAME.match(name):
-            raise Failure("contract", f"term name {name!r} must be an identifier of at most 64 characters")
-        out[name] = real(term, f"term {name!r}")
-    return total, out
+    if names is None:
+        names = check_names(terms)
+    elif len(terms) != len(names) or any(n not in terms for n in names):
+        raise Failure(
+            "contract",
+            f"compute_reward returned terms {sorted(map(str, terms))} after {sorted(names)}: "
+            "the term names must be the same on every call",
+        )
+    return total, [real(terms[n], f"term {n!r}") for n in names], names
 
 
 def drop_privileges(init):
@@ -153,35 +169,36 @@ def serve(fn, init, inp, out, filename):
     nbytes = 8 * n_envs * row
     names = None
     names_json = b""
+    raw = bytearray(nbytes)
+    batch = np.frombuffer(raw, dtype=np.float64).reshape(n_envs, row)
     while True:
         try:
-            raw = read_exact(inp, nbytes)
+            read_exact(inp, nbytes, raw)
         except EOFError:
             return
-        batch = np.frombuffer(raw, dtype=np.float64).reshape(n_envs, row)
-        batch.flags.writeable = False
+        # Fresh read-only views each step: a reward that keeps a reference sees its own copy.
+        rows = batch.copy()
+        rows.flags.writeable = False
         results = np.empty((n_envs, 1 + (len(names) if names else 0)))
         for i in range(n_envs):
-            state = {name: batch[i, lo:hi].reshape(shape) for name, lo, hi, shape in layout}
-            action = batch[i, offset:].reshape(init["action_shape"])
+            state = {name: rows[i, lo:hi].reshape(shape) for name, lo, hi, shape in layout}
+            action = rows[i, offset:].reshape(init["action_shape"])
             try:
                 value = fn(state, action)
             except BaseException as exc:
                 raise classify(exc, filename, "in compute_reward") from None
-            total, terms = check_output(value)
+            total, values, fixed = check_output(value, names)
             if names is None:
-                names = list(terms)
+                names = fixed
                 names_json = json.dumps(names).encode()
                 results = np.empty((n_envs, 1 + len(names)))
-            elif list(terms) != names:
-                raise Failure(
-                    "contract",
-                    f"compute_reward returned terms {sorted(terms)} after {sorted(names)}: "
-                    "the term names must be the same on every call",
-                )
             results[i, 0] = total
-            results[i, 1:] = [terms[n] for n in names]
-        send(out, OK, struct.pack("<I", len(names_json)) + names_json + results.tobytes())
+            results[i, 1:] = values
+        if names_json:
+            send(out, OK, struct.pack("<I", len(names_json)) + names_json + results.tobytes())
+            names_json = b""
+        else:
+            send(out, VALUES, results.tobytes())
 
 
 def stand_in_for_init():
@@ -207,8 +224,7 @@ def stand_in_for_init():
 
 def main():
     stand_in_for_init()
-    inp = os.fdopen(os.dup(0), "rb", buffering=0)
-    out = os.fdopen(os.dup(1), "wb", buffering=0)
+    inp, out = os.dup(0), os.dup(1)
     devnull = os.open(os.devnull, os.O_RDONLY)
     os.dup2(devnull, 0)
     os.dup2(2, 1)  # the candidate's prints go to the log, never into the protocol
@@ -231,6 +247,7 @@ def main():
         payload = {"kind": failure.kind, "message": failure.message, "traceback": failure.tb}
         send(out, FAILURE, json.dumps(payload).encode())
     sys.stdout.flush()
+    sys.stderr.flush()
     os._exit(0)
 
 

@@ -163,6 +163,7 @@ class RewardWorker:
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=log,
+                bufsize=0,
                 cwd=self._home,
                 env=env,
                 start_new_session=True,
@@ -180,6 +181,9 @@ class RewardWorker:
             "gid": gid,
             "workdir": self._home,
         }
+        self._stdin, self._stdout = self._proc.stdin.fileno(), self._proc.stdout.fileno()
+        self._poll = select.poll()
+        self._poll.register(self._stdout, select.POLLIN)
         message = json.dumps(init).encode()
         self._write(struct.pack("<I", len(message)) + message)
         self._read_frame(self.limits.load_seconds, "loading the file")
@@ -236,55 +240,65 @@ class RewardWorker:
 
     # -- one vectorised step
 
-    def compute(self, batch: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        """Rewards (n_envs,) and terms {name: (n_envs,)} for a (n_envs, row) float64 batch."""
+    def compute(self, batch: np.ndarray) -> np.ndarray:
+        """The (n_envs, 1 + terms) rewards of a (n_envs, row) float64 batch: column 0 the total, then
+        the terms in the order of `term_names`. Values are not checked for finiteness here."""
         batch = np.ascontiguousarray(batch, dtype=np.float64)
         if batch.shape != (self.n_envs, self._row):
             raise ValueError(f"batch shape {batch.shape} != {(self.n_envs, self._row)}")
         self._write(batch.tobytes())
-        payload = self._read_frame(self.limits.call_seconds, "computing one step's rewards")
-        (names_len,) = struct.unpack_from("<I", payload)
-        try:
-            names = json.loads(payload[4 : 4 + names_len])
-            values = np.frombuffer(payload, dtype=np.float64, offset=4 + names_len)
-            values = values.reshape(self.n_envs, 1 + len(names))
-        except (ValueError, TypeError) as exc:
+        kind, payload = self._read_frame(self.limits.call_seconds, "computing one step's rewards")
+        offset = 0
+        if kind == 0:
+            (names_len,) = struct.unpack_from("<I", payload)
+            try:
+                self.term_names = json.loads(payload[4 : 4 + names_len])
+            except ValueError as exc:
+                self.close()
+                raise CandidateFailure(
+                    "contract", f"the reward worker sent malformed term names ({exc})"
+                ) from exc
+            offset = 4 + names_len
+        width = 1 + len(self.term_names)
+        if len(payload) - offset != 8 * self.n_envs * width:
             self.close()
-            raise CandidateFailure("contract", f"the reward worker sent a malformed reply ({exc})") from exc
-        self.term_names = names
-        return values[:, 0].copy(), {name: values[:, 1 + k].copy() for k, name in enumerate(names)}
+            raise CandidateFailure("contract", "the reward worker sent a reply of the wrong size")
+        return np.frombuffer(payload, dtype=np.float64, offset=offset).reshape(self.n_envs, width)
 
     # -- framing
 
     def _write(self, data: bytes) -> None:
+        view = memoryview(data)
         try:
-            self._proc.stdin.write(data)
-            self._proc.stdin.flush()
-        except (BrokenPipeError, OSError):
+            while view:
+                view = view[os.write(self._stdin, view) :]
+        except OSError:
             raise self._death("while receiving a state batch") from None
 
-    def _read_frame(self, seconds: float, doing: str) -> bytes:
+    def _read_frame(self, seconds: float, doing: str) -> tuple[int, bytes]:
         deadline = time.monotonic() + seconds
-        header = self._read(5, deadline, doing)
-        kind, length = struct.unpack("<BI", header)
-        payload = self._read(length, deadline, doing)
-        if kind == 0:
-            return payload
+        data = self._read(5, deadline, doing, more=True)
+        kind, length = struct.unpack_from("<BI", data)
+        if len(data) < 5 + length:
+            data += self._read(5 + length - len(data), deadline, doing)
+        payload = data[5 : 5 + length]
+        if kind != 1:
+            return kind, payload
         self.close()
         failure = json.loads(payload)
         raise CandidateFailure(failure["kind"], failure["message"], failure.get("traceback") or "")
 
-    def _read(self, n: int, deadline: float, doing: str) -> bytes:
-        fd = self._proc.stdout.fileno()
+    def _read(self, n: int, deadline: float, doing: str, more: bool = False) -> bytes:
+        # One frame normally arrives in one read: the worker writes it with one call.
         chunks, got = [], 0
         while got < n:
             left = deadline - time.monotonic()
-            if left <= 0 or not select.select([fd], [], [], left)[0]:
+            if left <= 0 or not self._poll.poll(left * 1000):
                 self.close()
                 raise CandidateFailure(
                     "timeout", f"the reward took longer than {self._limit_for(doing):g} s {doing}"
                 )
-            chunk = os.read(fd, n - got)
+            chunk = os.read(self._stdout, 1 << 16 if more else n - got)
             if not chunk:
                 raise self._death(doing)
             chunks.append(chunk)

@@ -47,9 +47,9 @@ def score(job: dict[str, Any], out) -> None:
     import torch
 
     import tasks
-    from oracle.algorithms import pin_threads
+    from oracle.algorithms import pin
 
-    pin_threads()
+    pin(job.get("cpu"))
     task = tasks.make(job["task"])
     seeds = [task.spec.metric.seed_base + i for i in range(job["episodes"])]
     for entry in job["checkpoints"]:

@@ -25,7 +25,8 @@ class Task(Protocol):
     """Folder holding env.py, reference_reward.py and (optionally) sparse_reward.py."""
 
     def make_env(self) -> gym.Env:
-        """A fresh rewardless environment: reward is always 0, info["state"] holds the named state."""
+        """A fresh rewardless env: reward is always 0; info[tasks.state.STATE_KEY] holds the state and the
+        action of each step, packed by tasks.state.pack in the order of spec.state."""
         ...
 
     def evaluate_policy(self, policy: Policy, seeds: Sequence[int]) -> float:

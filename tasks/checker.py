@@ -12,6 +12,7 @@ from tasks.base import Task, env_file, reference_reward_file, sparse_reward_file
 from tasks.contract import ContractViolation, check_output, check_source, is_finite
 from tasks.errors import TaskCheckError
 from tasks.spec import TaskSpec
+from tasks.state import STATE_KEY, unpack, vector_size
 
 REQUIRED_PROFILES = ("quick", "standard")
 
@@ -31,24 +32,18 @@ def _load_reward(task_id: str, path: Path):
     return namespace["compute_reward"]
 
 
-def _check_state(task_id: str, spec: TaskSpec, state: object) -> dict[str, np.ndarray]:
-    if not isinstance(state, dict):
-        raise _fail(task_id, 'the env must put the named state in info["state"] as a dict on every step')
-    declared = {f.name: f for f in spec.state}
-    if set(state) != set(declared):
-        missing, extra = sorted(set(declared) - set(state)), sorted(set(state) - set(declared))
+def _check_state(task_id: str, spec: TaskSpec, vector: object) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    if not isinstance(vector, np.ndarray) or vector.dtype != np.float64 or vector.ndim != 1:
+        raise _fail(task_id, f"the env must put tasks.state.pack(...) in info[{STATE_KEY!r}] on every step")
+    expected = vector_size(spec.state, spec.action_shape)
+    if vector.shape != (expected,):
         raise _fail(
-            task_id, f"info['state'] keys differ from the spec: missing {missing}, undeclared {extra}"
+            task_id,
+            f"info[{STATE_KEY!r}] has {vector.size} values; the spec's state and action need {expected}",
         )
-    out = {}
-    for name, field in declared.items():
-        value = np.asarray(state[name], dtype=np.float64)
-        if value.shape != field.shape:
-            raise _fail(task_id, f"state field {name!r} has shape {value.shape}, the spec says {field.shape}")
-        if not np.all(np.isfinite(value)):
-            raise _fail(task_id, f"state field {name!r} holds non-finite values")
-        out[name] = value
-    return out
+    if not np.all(np.isfinite(vector)):
+        raise _fail(task_id, f"info[{STATE_KEY!r}] holds non-finite values")
+    return unpack(spec.state, spec.action_shape, vector)
 
 
 def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -> dict[str, Any]:
@@ -94,10 +89,10 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
                 raise _fail(
                     task_id, f"the env returned reward {reward} at step {step}: it must be rewardless (0)"
                 )
-            state = _check_state(task_id, spec, info.get("state"))
+            state, applied = _check_state(task_id, spec, info.get(STATE_KEY))
             for label, reward_fn in rewards.items():
                 try:
-                    total, terms = check_output(reward_fn(state, np.asarray(action, dtype=np.float64)))
+                    total, terms = check_output(reward_fn(state, applied))
                 except ContractViolation as exc:
                     raise _fail(
                         task_id, f"the {label} reward broke the contract at step {step}: {exc}"

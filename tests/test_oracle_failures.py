@@ -65,7 +65,8 @@ def test_an_exception_points_at_the_candidates_own_file_and_line():
     tb = result.error.traceback
     assert 'File "iteration_004/reward2.py", line 5, in compute_reward' in tb
     assert "return float(1.0 / int(scale)), {}" in tb
-    assert "reward_worker.py" not in tb and "learner.py" not in tb
+    assert "reward_worker.py" not in tb
+    assert "learner.py" not in tb
 
 
 def test_a_nan_reward_is_a_named_failure_not_a_number():
@@ -77,7 +78,8 @@ def test_a_nan_reward_is_a_named_failure_not_a_number():
         """)
     )
     assert result.error.kind == "nan_reward"
-    assert "'bad'" in result.error.message and "step" in result.error.message
+    assert "'bad'" in result.error.message
+    assert "step" in result.error.message
     assert result.score is None
 
 

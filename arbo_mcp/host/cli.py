@@ -134,3 +134,7 @@ def _print_result(result, key: str) -> None:
         f"{result.seconds:.1f} s ({result.train_seconds:.1f} s training, {result.score_seconds:.1f} s scoring), "
         f"seed {result.seed}, profile {result.profile}, sandbox {result.isolation or 'n/a'}, code {result.code_sha[:12]}"
     )
+
+
+if __name__ == "__main__":
+    main()

@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from tasks.spec import StateField
+from tasks.state import STATE_KEY, pack, unpack
 
 EPISODE_STEPS = 50
 SUCCESS_DISTANCE = 0.05
@@ -94,7 +95,8 @@ ACTION_DOC = (
 
 
 class RewardlessReacher(gym.Wrapper):
-    """Reacher-v5 that returns reward 0 and puts the named state of STATE_FIELDS in info["state"]."""
+    """Reacher-v5 that returns reward 0 and puts the state of STATE_FIELDS, packed with the action into
+    one float64 vector (tasks/state.py), in info["arbo_state"]."""
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
@@ -130,7 +132,7 @@ class RewardlessReacher(gym.Wrapper):
         }
         self._fingertip = fingertip
         self._prev_action = action
-        return obs, 0.0, terminated, truncated, {"state": state, "action": action}
+        return obs, 0.0, terminated, truncated, {STATE_KEY: pack(STATE_FIELDS, state, action)}
 
 
 def make_env() -> gym.Env:
@@ -159,7 +161,7 @@ def success_rate(policy: Callable[[np.ndarray], np.ndarray], seeds: Sequence[int
         actions = policy(obs)
         steps = [env.step(a) for env, a in zip(envs, actions, strict=True)]
         obs = np.stack([s[0] for s in steps])
-        final_states = [s[4]["state"] for s in steps]
+        final_states = [unpack(STATE_FIELDS, (2,), s[4][STATE_KEY])[0] for s in steps]
     for env in envs:
         env.close()
     return float(np.mean([is_success(state) for state in final_states]))

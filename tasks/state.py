@@ -1,0 +1,36 @@
+"""The named state travels as one flat float64 vector: cheap to copy, batch and send to the worker.
+
+A rewardless env puts `pack(fields, state, action)` in info[STATE_KEY] on every step; the layout is the
+spec's state fields in order, each flattened, followed by the action.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from tasks.spec import StateField
+
+STATE_KEY = "arbo_state"
+
+
+def vector_size(fields: Sequence[StateField], action_shape: tuple[int, ...]) -> int:
+    return sum(f.size for f in fields) + int(np.prod(action_shape, dtype=int))
+
+
+def pack(fields: Sequence[StateField], state: dict[str, np.ndarray], action: np.ndarray) -> np.ndarray:
+    parts = [np.asarray(state[f.name], dtype=np.float64).ravel() for f in fields]
+    parts.append(np.asarray(action, dtype=np.float64).ravel())
+    return np.concatenate(parts)
+
+
+def unpack(
+    fields: Sequence[StateField], action_shape: tuple[int, ...], vector: np.ndarray
+) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """The named state and the action from one packed vector (views, not copies)."""
+    state, offset = {}, 0
+    for f in fields:
+        state[f.name] = vector[offset : offset + f.size].reshape(f.shape)
+        offset += f.size
+    return state, vector[offset:].reshape(action_shape)
