@@ -1,0 +1,109 @@
+"""The schedule ψ: which steering prompt the next round gets, from the acceptance record alone.
+
+This is the only scripted decision rule of the search (the method's Algorithm 1). It sees whether each
+past round was accepted and which mode it ran in, and whether an incumbent exists; it never sees
+candidate code, scores or the agent's notes.
+
+Public surface:
+
+- `Mode`: the literal type `"explore" | "exploit"`.
+- `ScheduleConfig`: the frozen constants `n0`, `mu`, `nu` (defaults 5, 20, 5).
+- `next_mode(t, accepted, modes, has_incumbent, n0=5, mu=20, nu=5)`: the mode of round `t`.
+
+The rule, for the round `t` about to start (rounds are 1-based, the records cover rounds 1..t-1):
+
+1. explore while `t <= n0` or no incumbent exists;
+2. otherwise explore if the last `mu` or more rounds were all rejected *exploit* rounds (this opens a
+   burst; explore rounds, accepted or not, break the run, so the count restarts after every burst);
+3. otherwise keep exploring while a burst is under way: the rounds just before `t` that came after
+   round `n0` ran in explore mode, there are fewer than `nu` of them, and the last one was rejected;
+4. otherwise exploit.
+
+A burst therefore lasts at most `nu` rounds and ends early after its first accepted round. A round with
+no commit counts as rejected; deciding that is the host's job, not this module's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Literal, get_args
+
+from pydantic import BaseModel, ConfigDict, Field
+
+__all__ = ["Mode", "ScheduleConfig", "next_mode"]
+
+Mode = Literal["explore", "exploit"]
+
+_N0 = 5
+_MU = 20
+_NU = 5
+
+
+class ScheduleConfig(BaseModel):
+    """The schedule's constants, frozen in `run.toml` for the whole search.
+
+    All three are at least 1. Round 1 always explores (no incumbent exists yet), so `n0 = 0` would act
+    exactly like `n0 = 1`; `mu = 0` would explore forever; `nu = 0` would still open a one-round burst,
+    acting like `nu = 1`. Forbidding those values keeps every setting meaning what it says.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+
+    n0: int = Field(_N0, ge=1)
+    """Rounds that explore unconditionally at the start of the search."""
+    mu: int = Field(_MU, ge=1)
+    """Consecutive rejected exploit rounds after which the schedule opens an explore burst."""
+    nu: int = Field(_NU, ge=1)
+    """Most rounds one explore burst may last; an accepted round ends it sooner."""
+
+    def next_mode(self, t: int, accepted: Sequence[bool], modes: Sequence[Mode], has_incumbent: bool) -> Mode:
+        """The mode of round `t` under these constants (see `next_mode`)."""
+        return next_mode(t, accepted, modes, has_incumbent, n0=self.n0, mu=self.mu, nu=self.nu)
+
+
+def next_mode(
+    t: int,
+    accepted: Sequence[bool],
+    modes: Sequence[Mode],
+    has_incumbent: bool,
+    n0: int = _N0,
+    mu: int = _MU,
+    nu: int = _NU,
+) -> Mode:
+    """The steering mode of round `t`, given the acceptance record and modes of rounds 1..t-1.
+
+    `accepted[i]` and `modes[i]` describe round `i + 1`. `has_incumbent` says whether any round so far
+    produced an incumbent (with the method's acceptance rule it equals `any(accepted)`, but the host's
+    own state is what counts). Raises `ValueError` on records that do not describe rounds 1..t-1.
+    """
+    ScheduleConfig(n0=n0, mu=mu, nu=nu)
+    if t < 1:
+        raise ValueError(f"round index t must be at least 1, got {t}")
+    if len(accepted) != t - 1 or len(modes) != t - 1:
+        raise ValueError(
+            f"round {t} needs the records of rounds 1..{t - 1}: "
+            f"got {len(accepted)} acceptances and {len(modes)} modes"
+        )
+    unknown = sorted({m for m in modes if m not in get_args(Mode)})
+    if unknown:
+        raise ValueError(f"unknown modes {unknown}; a mode is 'explore' or 'exploit'")
+
+    if t <= n0 or not has_incumbent:
+        return "explore"
+
+    rejected_exploits = _trailing(range(t - 1), lambda i: not accepted[i] and modes[i] == "exploit")
+    # Only rounds after n0 count: the opening explore rounds are not a burst.
+    burst = _trailing(range(n0, t - 1), lambda i: modes[i] == "explore")
+    if rejected_exploits >= mu or (0 < burst < nu and not accepted[t - 2]):
+        return "explore"
+    return "exploit"
+
+
+def _trailing(indices: range, holds: Callable[[int], bool]) -> int:
+    """How many of the last `indices`, read backwards, satisfy `holds` before the first that does not."""
+    count = 0
+    for i in reversed(indices):
+        if not holds(i):
+            break
+        count += 1
+    return count

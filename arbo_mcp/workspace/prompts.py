@@ -1,0 +1,348 @@
+"""The texts an agent reads each round: the instruction, the task prompt and the steering prompt.
+
+They carry the protocol of the method's published prompts (branch discipline, one commit per round,
+budget and metric slots, the observation log's field names) restated for this project's MCP tools.
+Plain functions over plain values: this module imports only the standard library, so the MCP server
+can render the same texts the host hands to a per-round agent run.
+
+Public surface:
+
+- `INSTRUCTION_NAME`, `INSTRUCTION_DESCRIPTION`: the name and one-line summary of the instruction.
+- `IncumbentView`: what the prompts need to know about the incumbent (`file`, `score`, `commit`);
+  `Incumbent` is a ready-made frozen implementation.
+- `render_task_prompt(...)`: the task prompt (the contents of `TASK.md`).
+- `steering_prompt(mode, bootstrap_sha=...)`: the explore or exploit guidance of one round.
+- `render_instruction(...)`: the agent's manual for one round, with the round's state filled in.
+- `render_round_prompt(...)`: instruction, task prompt and steering prompt joined: the whole input of a
+  per-round agent run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+__all__ = [
+    "INSTRUCTION_DESCRIPTION",
+    "INSTRUCTION_NAME",
+    "Incumbent",
+    "IncumbentView",
+    "render_instruction",
+    "render_round_prompt",
+    "render_task_prompt",
+    "steering_prompt",
+]
+
+Mode = Literal["explore", "exploit"]
+
+INSTRUCTION_NAME = "reward_design"
+INSTRUCTION_DESCRIPTION = (
+    "Design a better training reward for a reinforcement-learning task: read the task and every past "
+    "round through the tools, write this round's candidate rewards and notes, and commit them once."
+)
+
+_PART_SEPARATOR = "\n\n---\n\n"
+
+
+class IncumbentView(Protocol):
+    """The best candidate so far, as the prompts show it."""
+
+    @property
+    def file(self) -> str: ...
+
+    @property
+    def score(self) -> float: ...
+
+    @property
+    def commit(self) -> str: ...
+
+
+@dataclass(frozen=True)
+class Incumbent:
+    """A plain incumbent record."""
+
+    file: str
+    """Workspace path of the candidate file, e.g. `iteration_003/reward2.py`."""
+    score: float
+    """Its acceptance score."""
+    commit: str
+    """The commit that holds it."""
+
+
+_TASK_PROMPT = """\
+# Task: {task_id}
+
+{task_description}
+
+## Reward contract
+
+{reward_contract}
+
+## Candidates and budget
+
+Each round you write N candidate rewards, N between 1 and {n_max}, as reward1.py .. rewardN.py in that \
+round's candidate folder; files beyond {n_max}, or beyond the samples left, are dropped. The host trains \
+all N in parallel, each with the same fixed RL configuration and training budget, and every file costs \
+one sample, whether it trains well, crashes or repeats an earlier candidate. The search may spend \
+{max_samples} samples in at most {max_attempts} attempts (one attempt per round); every line of the \
+observation log says how many of each are used. Only the current round's folder is trained; earlier \
+`iteration_*` folders are history.
+
+`env.py` at the workspace root is the complete task, and it is read-only.
+
+## Acceptance metric
+
+The search is steered by `{acceptance_key}`, this task's acceptance metric ({metric_kind}; range \
+{metric_range}; {direction}). A candidate's score is the {aggregation}, taken at the best checkpoint its \
+training reached. A round is accepted only if its best candidate's score beats the incumbent's, and \
+nothing else counts. The description above states the goal; read the documentation at the top of \
+env.py and the code that computes `{acceptance_key}` for its exact formula. Write a training reward that \
+teaches the policy to reach that goal: do not reimplement or imitate the evaluator.
+
+In the observation log, `{acceptance_key}_*` summarise the acceptance metric over training; \
+`gpt_reward_*` summarise your reward as the policy actually received it, whose size or growth alone is \
+not progress; `rew_<term>_*` summarise each of your named terms and show which ones are dead, \
+saturated, exploding or drowning out the rest. Judge candidates by trends, not by absolute values.
+"""
+
+_INSTRUCTION = """\
+# Reward design: round {round_number}
+
+You are the proposer in a search for a reward function. Each round you read what earlier rounds \
+found, write a batch of candidate rewards for the task, record your reasoning, and commit the batch \
+once. A trusted host, which no tool of yours can reach, then trains one policy per candidate and \
+scores it with the task's fixed acceptance metric `{acceptance_key}`.
+
+## This round
+
+- round: {round_number}
+- candidate folder: `{candidate_dir}` (reward1.py .. rewardN.py, N between 1 and {n_max})
+- samples used: {samples_used} of {max_samples} (one per candidate file)
+- attempts used: {attempts_used} of {max_attempts} (one per round, committed or not)
+- incumbent: {incumbent}
+{deadline}
+## What a reward is for
+
+Your reward is a training signal and nothing more. The acceptance metric is fixed by the task: you \
+cannot edit it, and copying it into your reward is not the aim. A reward whose own value climbs while \
+`{acceptance_key}` stays flat is exactly the failure this search selects against.
+
+## The workspace
+
+- `env.py` (read-only): the whole task. It documents every state field your reward may read, with \
+names, shapes, frames and units, and it holds the code that computes `{acceptance_key}`.
+- `TASK.md`: the task prompt: description, reward contract, metric and budget.
+- `iteration_NNN/`: one folder per round. Earlier folders are history; only this round's is trained.
+- `analysis.md`: your notes, overwritten every round. Keep your diagnoses and intent here; the \
+observations themselves stay complete in the log.
+- `.arbo_history/observations.jsonl` (read-only): the host's log of every earlier round.
+
+Nothing outside this round's folder and `analysis.md` is yours to change.
+
+## The observation log
+
+One line per round: `round`, `mode` (explore or exploit), `decision` (accepted, rejected or \
+no_commit), `reward` (the round's best value of `{acceptance_key}`), `commit`, `branch`, `parent`, \
+`samples_used`, `attempts_used`, and `raw.candidates[]` with one record per candidate: `file`, \
+`score`, `metrics` (`{acceptance_key}_*`, `gpt_reward_*` and `rew_<term>_*` summaries), `series` (each \
+term's curve over training), `error` (empty, a traceback, or a named failure: syntax, contract, \
+exception, nan_reward, timeout, memory, duplicate), `train_log` (its tail), `code_sha` and `seconds`.
+
+Every candidate is recorded, not only the winners. A candidate that crashed still spent its sample \
+and says nothing about the idea behind it: fix the crash before you judge the idea. Training is \
+deterministic, so a file whose code repeats an earlier candidate is not trained again, is marked \
+duplicate, and still costs a sample.
+
+## Reading the history
+
+These tools only read:
+
+- `get_round`: this round's state: mode, steering prompt, budget, incumbent, bootstrap commit.
+- `list_rounds`: one summary per round.
+- `list_candidates`: candidates across rounds, filtered by round, score or failure kind, sorted, with \
+only the fields you ask for.
+- `get_candidate`: one candidate's code and full record.
+- `get_curves`: a candidate's per-term training curves, downsampled.
+- `get_traceback`: why a candidate failed.
+- `read_file`: any workspace file, whole or a range of lines; start with `env.py`.
+- `search_files`: a regular-expression search over the workspace.
+- `get_lineage`: branches and commits, their parents, and the candidates and scores each commit holds.
+- `diff`: what changed between two versions.
+
+Long listings come in pages: when a result says it was truncated, ask again with its cursor.
+
+## Writing the round
+
+1. Get onto the branch the search mode below asks for, with `checkout` (and `merge` when exploiting).
+2. Call `write_candidate` once per candidate, with an index from 1 to {n_max} and the code. Each file \
+is checked at once for syntax and the reward contract; a refused file costs nothing, so fix it and \
+write it again.
+3. Call `write_analysis` to overwrite `analysis.md`: the evidence you used and one hypothesis per \
+candidate, saying what it changes and what you expect to see in `{acceptance_key}` and in its terms.
+4. Call `commit_round` exactly once. It records this round's folder and `analysis.md` in a single \
+commit and hands the round to the host. Nothing is scored before that: a round that ends without a \
+commit costs an attempt and earns nothing.
+
+Then stop and let the host evaluate. If your session lasts across rounds, call `wait_for_next_round` \
+and begin the next round with `get_round`.
+"""
+
+_DEADLINE = "- deadline: {deadline}; a round not committed by then ends with no commit\n"
+
+_BRANCH_PROTOCOL = """\
+# Search mode: {mode}
+
+You do all git work yourself through the tools `checkout`, `merge` and `commit_round`; the host never \
+touches git. `main` carries the incumbent's line, and every explore probe lives on its own \
+`explore/<name>` branch, started from the bootstrap commit `{bootstrap_sha}`. Every round ends with \
+exactly one commit, made by `commit_round` on a named branch, never on a detached HEAD. The host \
+accepts or rejects the round by score alone, whichever branch you chose.
+"""
+
+_EXPLORE = """\
+This round explores. Propose candidates that differ in structure from what has been tried: a \
+different method, not the same method with other constants. Call `checkout` with a new branch \
+`explore/<short-name>`, naming the idea in a few lowercase words; it is created from the bootstrap \
+commit `{bootstrap_sha}`, not from `main` or an earlier probe. Then write the candidates and make the \
+round's one commit there.
+
+search_mode: explore
+"""
+
+_EXPLOIT = """\
+This round exploits. Refine the incumbent: keep its method and improve it (tune it, repair it, \
+combine it with what else worked) rather than discarding what works. Call `checkout` with `main`. If \
+the winning probe still lives on an `explore/*` branch that `main` does not contain yet (`get_lineage` \
+shows this), fold it into `main` with `merge` before you write. Then write the candidates and make the \
+round's one commit on `main`.
+
+search_mode: exploit
+"""
+
+
+def render_task_prompt(
+    *,
+    task_id: str,
+    task_description: str,
+    reward_contract: str,
+    acceptance_key: str,
+    metric_kind: str,
+    metric_range: tuple[float, float],
+    aggregation: str,
+    n_max: int,
+    max_samples: int,
+    max_attempts: int,
+    higher_is_better: bool = True,
+) -> str:
+    """The task prompt: what `TASK.md` holds, fixed for the whole run."""
+    _require_positive(n_max=n_max, max_samples=max_samples, max_attempts=max_attempts)
+    low, high = metric_range
+    return _TASK_PROMPT.format(
+        task_id=task_id,
+        task_description=task_description.strip(),
+        reward_contract=reward_contract.strip(),
+        acceptance_key=acceptance_key,
+        metric_kind=metric_kind,
+        metric_range=f"[{low:g}, {high:g}]",
+        direction="higher is better" if higher_is_better else "lower is better",
+        aggregation=_without_article(aggregation.strip().rstrip(".")),
+        n_max=n_max,
+        max_samples=max_samples,
+        max_attempts=max_attempts,
+    )
+
+
+def steering_prompt(mode: Mode, *, bootstrap_sha: str) -> str:
+    """The steering prompt of a round in `mode`: the branch protocol and what this mode asks for."""
+    if mode == "explore":
+        guidance = _EXPLORE
+    elif mode == "exploit":
+        guidance = _EXPLOIT
+    else:
+        raise ValueError(f"unknown mode {mode!r}; a mode is 'explore' or 'exploit'")
+    fields = {"mode": mode, "bootstrap_sha": bootstrap_sha}
+    return _BRANCH_PROTOCOL.format(**fields) + "\n" + guidance.format(**fields)
+
+
+def render_instruction(
+    *,
+    round_number: int,
+    candidate_dir: str,
+    acceptance_key: str,
+    n_max: int,
+    samples_used: int,
+    max_samples: int,
+    attempts_used: int,
+    max_attempts: int,
+    incumbent: IncumbentView | None,
+    deadline: str | None = None,
+) -> str:
+    """The agent's manual for round `round_number`, with the round's budget and incumbent filled in."""
+    _require_positive(
+        round_number=round_number, n_max=n_max, max_samples=max_samples, max_attempts=max_attempts
+    )
+    if samples_used < 0 or attempts_used < 0:
+        raise ValueError("samples_used and attempts_used cannot be negative")
+    if incumbent is None:
+        incumbent_line = "none yet (no round has been accepted)"
+    else:
+        incumbent_line = f"`{incumbent.file}`, score {incumbent.score:.6g}, at commit `{incumbent.commit}`"
+    return _INSTRUCTION.format(
+        round_number=round_number,
+        candidate_dir=candidate_dir,
+        acceptance_key=acceptance_key,
+        n_max=n_max,
+        samples_used=samples_used,
+        max_samples=max_samples,
+        attempts_used=attempts_used,
+        max_attempts=max_attempts,
+        incumbent=incumbent_line,
+        deadline=_DEADLINE.format(deadline=deadline) if deadline else "",
+    )
+
+
+def render_round_prompt(
+    *,
+    task_prompt: str,
+    mode: Mode,
+    bootstrap_sha: str,
+    round_number: int,
+    candidate_dir: str,
+    acceptance_key: str,
+    n_max: int,
+    samples_used: int,
+    max_samples: int,
+    attempts_used: int,
+    max_attempts: int,
+    incumbent: IncumbentView | None,
+    deadline: str | None = None,
+) -> str:
+    """The whole input of one per-round agent run: instruction, task prompt, steering prompt.
+
+    `task_prompt` is the text `render_task_prompt` made (the contents of `TASK.md`).
+    """
+    instruction = render_instruction(
+        round_number=round_number,
+        candidate_dir=candidate_dir,
+        acceptance_key=acceptance_key,
+        n_max=n_max,
+        samples_used=samples_used,
+        max_samples=max_samples,
+        attempts_used=attempts_used,
+        max_attempts=max_attempts,
+        incumbent=incumbent,
+        deadline=deadline,
+    )
+    steering = steering_prompt(mode, bootstrap_sha=bootstrap_sha)
+    parts = (instruction, task_prompt, steering)
+    return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
+
+
+def _require_positive(**values: int) -> None:
+    for name, value in values.items():
+        if value < 1:
+            raise ValueError(f"{name} must be at least 1, got {value}")
+
+
+def _without_article(phrase: str) -> str:
+    return phrase[4:] if phrase.lower().startswith("the ") else phrase

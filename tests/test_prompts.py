@@ -1,0 +1,273 @@
+"""The round texts: every slot filled, the branch protocol of each mode, the three parts joined."""
+
+from __future__ import annotations
+
+import ast
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+from arbo_mcp.workspace import prompts
+from arbo_mcp.workspace.prompts import (
+    Incumbent,
+    render_instruction,
+    render_round_prompt,
+    render_task_prompt,
+    steering_prompt,
+)
+
+BOOTSTRAP = "0b5c1e9d7a41f2c3b4a5968778695a4b3c2d1e0f"
+INCUMBENT = Incumbent(file="iteration_004/reward3.py", score=0.4125, commit="9f8e7d6c5b4a")
+
+TASK = {
+    "task_id": "reacher-test",
+    "task_description": "Bring the fingertip of a two-link arm onto a target and hold it there.",
+    "reward_contract": "Define compute_reward(state, action) returning the total and its named terms.",
+    "acceptance_key": "success_rate",
+    "metric_kind": "success_rate",
+    "metric_range": (0.0, 1.0),
+    "aggregation": "share of held-out episodes that end within 5 cm of the target",
+    "n_max": 7,
+    "max_samples": 61,
+    "max_attempts": 23,
+}
+
+ROUND = {
+    "round_number": 12,
+    "candidate_dir": "iteration_012",
+    "acceptance_key": "success_rate",
+    "n_max": 7,
+    "samples_used": 38,
+    "max_samples": 61,
+    "attempts_used": 11,
+    "max_attempts": 23,
+    "incumbent": INCUMBENT,
+}
+
+OBSERVATION_FIELDS = [
+    "round",
+    "mode",
+    "decision",
+    "reward",
+    "samples_used",
+    "attempts_used",
+    "raw.candidates[]",
+    "file",
+    "score",
+    "metrics",
+    "series",
+    "error",
+]
+
+READ_TOOLS = [
+    "get_round",
+    "list_rounds",
+    "list_candidates",
+    "get_candidate",
+    "get_curves",
+    "get_traceback",
+    "read_file",
+    "search_files",
+    "get_lineage",
+    "diff",
+]
+WRITE_TOOLS = [
+    "checkout",
+    "merge",
+    "write_candidate",
+    "write_analysis",
+    "commit_round",
+    "wait_for_next_round",
+]
+
+
+def round_prompt(mode: str = "exploit", **changes) -> str:
+    values = {**ROUND, **changes}
+    return render_round_prompt(
+        task_prompt=render_task_prompt(**TASK), mode=mode, bootstrap_sha=BOOTSTRAP, **values
+    )
+
+
+def has_placeholder(text: str) -> bool:
+    return "{" in text or "}" in text or "{{" in text
+
+
+def test_the_task_prompt_fills_every_task_slot():
+    text = render_task_prompt(**TASK)
+    for value in ("reacher-test", TASK["task_description"], TASK["reward_contract"], TASK["aggregation"]):
+        assert value in text
+    assert "`success_rate`" in text
+    assert "[0, 1]" in text
+    assert "higher is better" in text
+    assert "between 1 and 7" in text
+    assert "61 samples" in text
+    assert "23 attempts" in text
+    assert not has_placeholder(text)
+
+
+def test_a_lower_is_better_metric_says_so():
+    text = render_task_prompt(**{**TASK, "metric_range": (-500.0, 0.0)}, higher_is_better=False)
+    assert "lower is better" in text
+    assert "[-500, 0]" in text
+
+
+def test_the_task_prompt_names_the_metric_summaries_of_the_observation_log():
+    text = render_task_prompt(**TASK)
+    for name in ("`success_rate_*`", "`gpt_reward_*`", "`rew_<term>_*`"):
+        assert name in text
+
+
+def test_the_instruction_fills_the_round_the_budget_and_the_incumbent():
+    text = render_instruction(**ROUND)
+    assert "round: 12" in text
+    assert "`iteration_012`" in text
+    assert "38 of 61" in text
+    assert "11 of 23" in text
+    assert "1 to 7" in text
+    assert "`iteration_004/reward3.py`, score 0.4125, at commit `9f8e7d6c5b4a`" in text
+    assert not has_placeholder(text)
+
+
+def test_the_instruction_says_when_there_is_no_incumbent_yet():
+    text = render_instruction(**{**ROUND, "incumbent": None})
+    assert "incumbent: none yet" in text
+    assert not has_placeholder(text)
+
+
+def test_the_instruction_shows_a_deadline_only_when_there_is_one():
+    assert "deadline" not in render_instruction(**ROUND)
+    text = render_instruction(**ROUND, deadline="2026-03-01T12:00:00Z")
+    assert "deadline: 2026-03-01T12:00:00Z" in text
+    assert not has_placeholder(text)
+
+
+def test_the_instruction_describes_the_observation_log_with_the_published_field_names():
+    text = render_instruction(**ROUND)
+    for field in OBSERVATION_FIELDS:
+        assert f"`{field}`" in text, field
+    for value in ("accepted", "rejected", "no_commit", "explore", "exploit"):
+        assert value in text
+    for failure in ("syntax", "contract", "exception", "nan_reward", "timeout", "memory", "duplicate"):
+        assert failure in text
+    assert ".arbo_history/observations.jsonl" in text
+
+
+def test_the_instruction_names_every_tool_of_the_server():
+    text = render_instruction(**ROUND)
+    for tool in READ_TOOLS + WRITE_TOOLS:
+        assert f"`{tool}`" in text, tool
+
+
+def test_the_instruction_asks_for_exactly_one_commit_and_one_hypothesis_per_candidate():
+    text = render_instruction(**ROUND)
+    assert "`commit_round` exactly once" in text
+    assert "one hypothesis per" in text
+
+
+def test_the_explore_prompt_branches_a_new_probe_from_the_bootstrap_commit():
+    text = steering_prompt("explore", bootstrap_sha=BOOTSTRAP)
+    assert "`explore/<short-name>`" in text
+    assert f"bootstrap commit `{BOOTSTRAP}`" in text
+    assert "`checkout`" in text
+    assert "not from `main` or an earlier probe" in text
+    assert text.rstrip().endswith("search_mode: explore")
+    assert not has_placeholder(text)
+
+
+def test_the_exploit_prompt_works_on_main_and_merges_a_winning_probe():
+    text = steering_prompt("exploit", bootstrap_sha=BOOTSTRAP)
+    assert "`checkout` with `main`" in text
+    assert "`merge`" in text
+    assert "`explore/*`" in text
+    assert text.rstrip().endswith("search_mode: exploit")
+    assert not has_placeholder(text)
+
+
+@pytest.mark.parametrize("mode", ["explore", "exploit"])
+def test_both_steering_prompts_demand_exactly_one_commit_per_round(mode):
+    text = steering_prompt(mode, bootstrap_sha=BOOTSTRAP)
+    assert "exactly one commit" in text
+    assert "detached HEAD" in text
+    assert "by score alone" in text
+
+
+def test_the_two_steering_prompts_differ_in_their_mode_guidance():
+    explore = steering_prompt("explore", bootstrap_sha=BOOTSTRAP)
+    exploit = steering_prompt("exploit", bootstrap_sha=BOOTSTRAP)
+    assert explore != exploit
+    assert "This round explores." in explore
+    assert "This round exploits." in exploit
+    assert "This round exploits." not in explore
+
+
+def test_an_unknown_mode_is_refused():
+    with pytest.raises(ValueError, match="explore"):
+        steering_prompt("refine", bootstrap_sha=BOOTSTRAP)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("mode", ["explore", "exploit"])
+def test_the_round_prompt_holds_instruction_task_prompt_and_steering_prompt_in_that_order(mode):
+    text = round_prompt(mode)
+    instruction = render_instruction(**ROUND).strip()
+    task = render_task_prompt(**TASK).strip()
+    steering = steering_prompt(mode, bootstrap_sha=BOOTSTRAP).strip()
+    assert text.index(instruction) < text.index(task) < text.index(steering)
+    assert not has_placeholder(text)
+
+
+def test_the_round_prompt_fills_every_slot():
+    text = round_prompt("explore")
+    expected = [
+        "reacher-test",
+        TASK["task_description"],
+        TASK["reward_contract"],
+        "success_rate",
+        "[0, 1]",
+        "higher is better",
+        "between 1 and 7",
+        "38 of 61",
+        "11 of 23",
+        "round: 12",
+        "iteration_004/reward3.py",
+        "0.4125",
+        "9f8e7d6c5b4a",
+        BOOTSTRAP,
+        "search_mode: explore",
+    ]
+    for value in expected:
+        assert value in text, value
+    assert not has_placeholder(text)
+
+
+def test_braces_in_the_task_texts_pass_through_unchanged():
+    contract = "Return (total, terms) where terms is a dict such as {'distance': -0.1}."
+    text = render_task_prompt(**{**TASK, "reward_contract": contract})
+    assert contract in text
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("round_number", 0), ("n_max", 0), ("max_samples", 0), ("max_attempts", 0), ("samples_used", -1)],
+)
+def test_impossible_round_values_are_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        render_instruction(**{**ROUND, field: value})
+
+
+def test_the_prompts_module_imports_only_the_standard_library():
+    tree = ast.parse(Path(prompts.__file__).read_text())
+    imported = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            imported.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            imported.add(node.module.split(".")[0])
+    allowed = set(sys.stdlib_module_names) | {"__future__", "pydantic"}
+    assert imported <= allowed, imported - allowed
+
+
+def test_the_rendered_texts_carry_no_template_syntax():
+    for text in (round_prompt("explore"), round_prompt("exploit", incumbent=None)):
+        assert not re.search(r"\{\{|\}\}|\{[a-z_]+\}", text)
