@@ -1,0 +1,116 @@
+"""Where everything of a run lives (DESIGN.md "Run directory"), and the host's round.json writes."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.workspace.errors import RoundFileError
+from arbo_mcp.workspace.records import RoundState
+
+
+@dataclass(frozen=True)
+class RunLayout:
+    """The paths of one run directory, `runs/<run-id>/`. Computing a path creates nothing."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def run_toml(self) -> Path:
+        return self.root / "run.toml"
+
+    @property
+    def workspace(self) -> Path:
+        return self.root / "workspace"
+
+    @property
+    def env_py(self) -> Path:
+        return self.workspace / "env.py"
+
+    @property
+    def task_md(self) -> Path:
+        return self.workspace / "TASK.md"
+
+    @property
+    def analysis_md(self) -> Path:
+        return self.workspace / "analysis.md"
+
+    @property
+    def history_dir(self) -> Path:
+        return self.workspace / ".arbo_history"
+
+    @property
+    def mirror(self) -> Path:
+        """The read-only copy of the observations that the agent reads."""
+        return self.history_dir / "observations.jsonl"
+
+    @property
+    def arbo_dir(self) -> Path:
+        return self.workspace / ".arbo"
+
+    @property
+    def round_json(self) -> Path:
+        return self.arbo_dir / "round.json"
+
+    @property
+    def host(self) -> Path:
+        return self.root / "host"
+
+    @property
+    def observations(self) -> Path:
+        """The authoritative, hash-chained observation log."""
+        return self.host / "observations.jsonl"
+
+    @property
+    def journal(self) -> Path:
+        return self.host / "journal.jsonl"
+
+    @property
+    def cache(self) -> Path:
+        return self.host / "cache"
+
+    @property
+    def policies(self) -> Path:
+        return self.host / "policies"
+
+    @property
+    def logs(self) -> Path:
+        return self.host / "logs"
+
+    @property
+    def recording(self) -> Path:
+        return self.root / "recording.rrd"
+
+    @staticmethod
+    def iteration_name(round: int) -> str:
+        """`iteration_001` for round 1: the candidate folder's path relative to the workspace."""
+        if round < 1:
+            raise ValueError(f"rounds count from 1, not {round}")
+        return f"iteration_{round:03d}"
+
+    def iteration_dir(self, round: int) -> Path:
+        return self.workspace / self.iteration_name(round)
+
+
+def write_round(layout: RunLayout, round_state: RoundState) -> None:
+    """Publish `round_state` as `.arbo/round.json`, atomically (temp file, fsync, rename), read-only."""
+    data = round_state.model_dump_json(indent=2).encode() + b"\n"
+    write_atomic(layout.round_json, data, mode=0o444)
+
+
+def read_round(layout: RunLayout) -> RoundState:
+    """The round the host last published."""
+    try:
+        return RoundState.model_validate_json(layout.round_json.read_bytes())
+    except FileNotFoundError:
+        raise RoundFileError(
+            f"{layout.round_json} does not exist: the host has not published a round yet"
+        ) from None
+    except ValidationError as exc:
+        raise RoundFileError(f"{layout.round_json} does not hold a valid round: {exc}") from None

@@ -1,0 +1,217 @@
+"""The records the host writes and the server serves: one observation line per round, and round.json.
+
+The candidate record mirrors the oracle's `CandidateResult` field for field, so the host copies a result
+in with `CandidateRecord.model_validate(result.model_dump())`; it is defined here rather than imported
+because the agent-facing server must never import `oracle`. Field names follow the method's published
+prompts, so its instruction texts read these lines unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
+
+FailureKind = Literal[
+    "syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"
+]
+"""Named failures of a candidate, as the oracle names them. `internal` is the oracle's fault."""
+
+Mode = Literal["explore", "exploit"]
+Decision = Literal["accepted", "rejected", "no_commit"]
+RoundStateName = Literal["proposing", "evaluating", "done"]
+EventKind = Literal[
+    "dropped_beyond_n_max",
+    "dropped_beyond_budget",
+    "invalid_commit",
+    "mirror_restored",
+    "log_repaired",
+    "agent_timeout",
+    "agent_error",
+]
+"""Things the host did or saw in a round besides training candidates."""
+
+_SHA = r"^[0-9a-f]{40}([0-9a-f]{24})?$"
+
+# Curves and metrics can hold NaN or infinities right before a failure; plain JSON has no spelling for
+# them, so they are written as the strings "NaN" / "Infinity" and read back as floats.
+_RECORD = ConfigDict(frozen=True, extra="forbid", ser_json_inf_nan="strings")
+
+
+class Series(BaseModel):
+    """One curve over training: values at the given timesteps."""
+
+    model_config = _RECORD
+
+    timesteps: list[int] = Field(default_factory=list, description="Training timesteps of the points.")
+    values: list[float] = Field(default_factory=list, description="Curve values, one per timestep.")
+
+
+class CandidateError(BaseModel):
+    """Why a candidate has no score."""
+
+    model_config = _RECORD
+
+    kind: FailureKind = Field(
+        description="Named failure: syntax, contract, exception, nan_reward, timeout, memory, killed or internal."
+    )
+    message: str = Field(description="One line: what went wrong.")
+    traceback: str = Field("", description="The candidate's own traceback, where there is one.")
+
+
+class CandidateRecord(BaseModel):
+    """One trained candidate of a round: score, per-term curves and failure (the oracle's result)."""
+
+    model_config = _RECORD
+
+    file: str = Field(description="The candidate's path in the workspace, e.g. iteration_001/reward1.py.")
+    score: float | None = Field(
+        description="Acceptance metric of the best checkpoint; None if the candidate failed."
+    )
+    metrics: dict[str, float] = Field(
+        default_factory=dict,
+        description="<acceptance>_{mean,min,max,final} over checkpoints; gpt_reward_* and rew_<term>_* over rollouts.",
+    )
+    series: dict[str, Series] = Field(
+        default_factory=dict,
+        description="gpt_reward and rew_<term>: per-rollout means over training timesteps; <acceptance>: per checkpoint.",
+    )
+    error: CandidateError | None = Field(None, description="The named failure, or None if it trained.")
+    train_log: str = Field("", description="Tail of the training log and of the reward's own output.")
+    code_sha: str = Field(description="Hash of the normalised code (comments and formatting removed).")
+    seconds: float = Field(description="Wall time of this evaluation (near 0 for a duplicate).")
+    duplicate: bool = Field(
+        False,
+        description="True when the same normalised code was scored before: the score is copied, not retrained.",
+    )
+    task: str = Field("", description="Task id the candidate was trained on.")
+    seed: int | None = Field(None, description="Training seed fixed by the host.")
+    profile: str = Field("", description="Budget profile of the training run.")
+    train_seconds: float = Field(0.0, description="Wall time of the learner process.")
+    score_seconds: float = Field(0.0, description="Wall time of the scorer process.")
+    timesteps: int = Field(0, description="Timesteps trained before the run ended or failed.")
+    best_checkpoint: int | None = Field(None, description="Timestep of the checkpoint that gave the score.")
+    isolation: str = Field("", description="How the reward worker was sandboxed: namespaces or none.")
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and self.score is not None
+
+
+class Raw(BaseModel):
+    """The round's candidates, one record each, in file order."""
+
+    model_config = _RECORD
+
+    candidates: list[CandidateRecord] = Field(
+        default_factory=list, description="Every trained candidate of the round, failed ones included."
+    )
+
+
+class HostEvent(BaseModel):
+    """Something the host did or saw in the round besides training, e.g. a dropped file."""
+
+    model_config = _RECORD
+
+    kind: EventKind = Field(description="What happened.")
+    message: str = Field(description="One sentence about it, for the agent to read.")
+    file: str | None = Field(None, description="The workspace path concerned, where there is one.")
+
+
+class TokenUsage(BaseModel):
+    """What the proposer's model spent this round, where the client reports it."""
+
+    model_config = _RECORD
+
+    prompt_tokens: int | None = Field(None, ge=0, description="Input tokens, if known.")
+    completion_tokens: int | None = Field(None, ge=0, description="Output tokens, if known.")
+
+
+class Observation(BaseModel):
+    """One line of observations.jsonl: one round, its decision and every candidate's result."""
+
+    model_config = _RECORD
+
+    round: int = Field(ge=1, description="Round number, from 1.")
+    mode: Mode = Field(description="Steering prompt of the round: explore or exploit.")
+    decision: Decision = Field(
+        description="accepted (the incumbent improved), rejected, or no_commit (the agent committed nothing)."
+    )
+    reward: float | None = Field(
+        description="The round's best acceptance value over its candidates; None if none scored."
+    )
+    commit: str | None = Field(None, pattern=_SHA, description="The round's commit; None for no_commit.")
+    branch: str | None = Field(None, description="Branch the round's commit is on; None for no_commit.")
+    parent: str | None = Field(
+        None, pattern=_SHA, description="First parent of the round's commit; None for no_commit."
+    )
+    samples_used: int = Field(
+        ge=0, description="Samples (trained candidates) spent so far, this round included."
+    )
+    attempts_used: int = Field(ge=1, description="Attempts (rounds) spent so far, this round included.")
+    raw: Raw = Field(default_factory=Raw, description="The candidates of this round.")
+    events: list[HostEvent] = Field(
+        default_factory=list, description="Host events of the round: dropped files, restored mirror, ..."
+    )
+    tokens: TokenUsage | None = Field(None, description="Token usage of the proposer, if reported.")
+    prev_sha256: str = Field(
+        "",
+        pattern=r"^([0-9a-f]{64})?$",
+        description="SHA-256 (hex) of the previous line's bytes, or the genesis value on line 1; set by the host's log.",
+    )
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Observation:
+        if self.decision == "no_commit" and (self.commit is not None or self.raw.candidates):
+            raise ValueError("a no_commit round has no commit and no candidates")
+        if self.decision != "no_commit" and self.commit is None:
+            raise ValueError(f"an {self.decision} round names its commit")
+        if self.decision == "accepted" and self.reward is None:
+            raise ValueError("an accepted round has a reward")
+        return self
+
+
+class Incumbent(BaseModel):
+    """The highest-scoring candidate so far."""
+
+    model_config = _RECORD
+
+    file: str = Field(description="Workspace path of the candidate, e.g. iteration_003/reward2.py.")
+    score: float = Field(description="Its acceptance score.")
+    commit: str = Field(pattern=_SHA, description="The commit that holds it.")
+
+
+class RoundState(BaseModel):
+    """`.arbo/round.json`: the round the host has published, written only by the host."""
+
+    model_config = _RECORD
+
+    round: int = Field(ge=1, description="Round number, from 1.")
+    mode: Mode = Field(description="explore: a new explore/<name> branch from bootstrap; exploit: main.")
+    steering_prompt: str = Field(description="The full steering prompt text for this round.")
+    state: RoundStateName = Field(
+        description="proposing (the agent may write and commit), evaluating (the host trains), done (run over)."
+    )
+    candidate_dir: str = Field(
+        pattern=r"^iteration_\d{3,}$", description="This round's candidate folder, relative to the workspace."
+    )
+    n_max: int = Field(
+        ge=1, description="Most candidate files a round may hold; files beyond it are dropped."
+    )
+    samples_used: int = Field(ge=0, description="Samples spent before this round.")
+    samples_max: int = Field(ge=1, description="Sample budget of the whole run.")
+    attempts_used: int = Field(ge=0, description="Attempts spent before this round.")
+    attempts_max: int = Field(ge=1, description="Attempt budget of the whole run.")
+    bootstrap_sha: str = Field(pattern=_SHA, description="The bootstrap commit; explore branches start here.")
+    incumbent: Incumbent | None = Field(
+        None, description="Best candidate so far; None until one is accepted."
+    )
+    deadline: AwareDatetime | None = Field(
+        None, description="When the host stops waiting for this round's commit (UTC); None for no limit."
+    )
+
+    @model_validator(mode="after")
+    def _within_budget(self) -> RoundState:
+        if self.samples_used > self.samples_max or self.attempts_used > self.attempts_max:
+            raise ValueError("the round's budget counts exceed their maxima")
+        return self
