@@ -1,0 +1,3 @@
+"""The agent-facing MCP server: tools, resources, prompts and the guard on agent input."""
+
+__all__: list[str] = []
