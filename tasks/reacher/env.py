@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from tasks.spec import StateField
-from tasks.state import STATE_KEY, pack, unpack
+from tasks.state import STATE_KEY, unpack, vector_size
 
 EPISODE_STEPS = 50
 SUCCESS_DISTANCE = 0.05
@@ -88,6 +88,18 @@ STATE_FIELDS = (
     ),
 )
 
+def _offsets() -> dict[str, slice | int]:
+    """Where each field of STATE_FIELDS sits in the packed vector (tasks/state.py's layout)."""
+    at, offset = {}, 0
+    for f in STATE_FIELDS:
+        at[f.name] = offset if f.shape == () else slice(offset, offset + f.size)
+        offset += f.size
+    return at
+
+
+_OFFSETS = _offsets()
+_SIZE = vector_size(STATE_FIELDS, (2,))
+
 ACTION_DOC = (
     "action: shape (2,), the normalised torque command of [shoulder, elbow] motors in [-1, 1] "
     "(actuator gear 200); out-of-range actions are clipped before the step."
@@ -96,43 +108,49 @@ ACTION_DOC = (
 
 class RewardlessReacher(gym.Wrapper):
     """Reacher-v5 that returns reward 0 and puts the state of STATE_FIELDS, packed with the action into
-    one float64 vector (tasks/state.py), in info["arbo_state"]."""
+    one float64 vector (tasks/state.py), in info["arbo_state"].
+
+    The vector is written field by field into a fresh array, straight from MuJoCo's data: this runs on
+    every training step, and building a dict of small arrays and concatenating them cost ~2x as much.
+    """
 
     def __init__(self, env: gym.Env):
         super().__init__(env)
+        base = env.unwrapped
+        self._data, self._dt = base.data, base.dt
+        self._fingertip_id = base.model.body("fingertip").id
+        self._target_id = base.model.body("target").id
         self._step = 0
         self._prev_action = np.zeros(2)
         self._fingertip = np.zeros(2)
-
-    def _xy(self, body: str) -> np.ndarray:
-        return np.array(self.env.unwrapped.get_body_com(body)[:2], dtype=np.float64)
 
     def reset(self, **kwargs):
         obs, _ = self.env.reset(**kwargs)
         self._step = 0
         self._prev_action = np.zeros(2)
-        self._fingertip = self._xy("fingertip")
+        self._fingertip = self._data.xpos[self._fingertip_id, :2].copy()
         return obs, {}
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         obs, _, terminated, truncated, _ = self.env.step(action)
-        data = self.env.unwrapped.data
-        fingertip = self._xy("fingertip")
+        data, at = self._data, _OFFSETS
         self._step += 1
-        state = {
-            "fingertip_pos": fingertip,
-            "fingertip_vel": (fingertip - self._fingertip) / self.env.unwrapped.dt,
-            "target_pos": self._xy("target"),
-            "joint_angles": np.array(data.qpos[:2], dtype=np.float64),
-            "joint_velocities": np.array(data.qvel[:2], dtype=np.float64),
-            "prev_action": self._prev_action,
-            "step": np.float64(self._step),
-            "episode_steps": np.float64(EPISODE_STEPS),
-        }
-        self._fingertip = fingertip
+        vector = np.empty(_SIZE)
+        fingertip = vector[at["fingertip_pos"]]
+        fingertip[:] = data.xpos[self._fingertip_id, :2]
+        np.subtract(fingertip, self._fingertip, out=vector[at["fingertip_vel"]])
+        vector[at["fingertip_vel"]] /= self._dt
+        vector[at["target_pos"]] = data.xpos[self._target_id, :2]
+        vector[at["joint_angles"]] = data.qpos[:2]
+        vector[at["joint_velocities"]] = data.qvel[:2]
+        vector[at["prev_action"]] = self._prev_action
+        vector[at["step"]] = self._step
+        vector[at["episode_steps"]] = EPISODE_STEPS
+        vector[_SIZE - 2 :] = action
+        self._fingertip = fingertip.copy()
         self._prev_action = action
-        return obs, 0.0, terminated, truncated, {STATE_KEY: pack(STATE_FIELDS, state, action)}
+        return obs, 0.0, terminated, truncated, {STATE_KEY: vector}
 
 
 def make_env() -> gym.Env:
