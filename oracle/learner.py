@@ -21,7 +21,7 @@ import numpy as np
 
 from oracle.errors import CandidateFailure
 from oracle.sandbox import RewardWorker, SandboxLimits, set_parent_death_signal
-from tasks.state import STATE_KEY, unpack
+from tasks.state import STATE_KEY, unpack, vector_size
 
 LOG_LINES = 40
 
@@ -46,18 +46,24 @@ def make_relay(venv, worker: RewardWorker, spec):
             super().__init__(venv)
             self.sums: np.ndarray | None = None
             self.count = 0
+            # Reused on every step: the worker gets a copy of it, and keeps nothing of ours.
+            self._batch = np.empty((venv.num_envs, vector_size(spec.state, spec.action_shape)))
 
         def reset(self):
             return self.venv.reset()
 
         def step_wait(self):
             obs, _, dones, infos = self.venv.step_wait()
-            batch = np.stack([info[STATE_KEY] for info in infos])
+            batch = self._batch
+            for i, info in enumerate(infos):
+                batch[i] = info[STATE_KEY]
             values = worker.compute(batch)
             if not np.isfinite(values).all():
                 raise _non_finite(values, worker.term_names, batch, spec)
-            sums = values.sum(axis=0)
-            self.sums = sums if self.sums is None else self.sums + sums
+            if self.sums is None:
+                self.sums = values.sum(axis=0)
+            else:
+                self.sums += values.sum(axis=0)
             self.count += len(values)
             return obs, values[:, 0].astype(np.float32), dones, infos
 

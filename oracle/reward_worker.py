@@ -162,43 +162,47 @@ def serve(fn, init, inp, out, filename):
     n_envs = init["n_envs"]
     layout, offset = [], 0
     for name, size, shape in init["fields"]:
-        layout.append((name, offset, offset + size, tuple(shape)))
+        # A 1-d field's slice has its shape already; others (scalars: shape ()) need a reshape.
+        layout.append((name, offset, offset + size, None if shape == [size] else tuple(shape)))
         offset += size
-    action_size = math.prod(init["action_shape"])
-    row = offset + action_size
+    action_shape = tuple(init["action_shape"])
+    action_reshape = None if action_shape == (math.prod(action_shape),) else action_shape
+    row = offset + math.prod(action_shape)
     nbytes = 8 * n_envs * row
     names = None
-    names_json = b""
-    raw = bytearray(nbytes)
-    batch = np.frombuffer(raw, dtype=np.float64).reshape(n_envs, row)
+    frame = None  # once the names are fixed: the struct of a whole reply frame, header included
     while True:
-        try:
-            read_exact(inp, nbytes, raw)
-        except EOFError:
-            return
-        # Fresh read-only views each step: a reward that keeps a reference sees its own copy.
-        rows = batch.copy()
-        rows.flags.writeable = False
-        results = np.empty((n_envs, 1 + (len(names) if names else 0)))
+        data = os.read(inp, nbytes)
+        if len(data) < nbytes:
+            if not data:
+                return
+            data += bytes(read_exact(inp, nbytes - len(data)))
+        # A fresh read-only array each step (it lives on the immutable bytes just read): a reward that
+        # keeps a reference sees its own copy, and cannot write to it.
+        rows = np.frombuffer(data, dtype=np.float64).reshape(n_envs, row)
+        flat = []
         for i in range(n_envs):
-            state = {name: rows[i, lo:hi].reshape(shape) for name, lo, hi, shape in layout}
-            action = rows[i, offset:].reshape(init["action_shape"])
+            state = {}
+            for name, lo, hi, shape in layout:
+                view = rows[i, lo:hi]
+                state[name] = view if shape is None else view.reshape(shape)
+            action = rows[i, offset:] if action_reshape is None else rows[i, offset:].reshape(action_reshape)
             try:
                 value = fn(state, action)
             except BaseException as exc:
                 raise classify(exc, filename, "in compute_reward") from None
-            total, values, fixed = check_output(value, names)
-            if names is None:
-                names = fixed
-                names_json = json.dumps(names).encode()
-                results = np.empty((n_envs, 1 + len(names)))
-            results[i, 0] = total
-            results[i, 1:] = values
-        if names_json:
-            send(out, OK, struct.pack("<I", len(names_json)) + names_json + results.tobytes())
-            names_json = b""
+            total, values, names = check_output(value, names)
+            flat.append(total)
+            flat += values
+        if frame is None:
+            names_json = json.dumps(names).encode()
+            head = struct.pack("<I", len(names_json)) + names_json
+            send(out, OK, head + struct.pack(f"<{len(flat)}d", *flat))
+            frame = struct.Struct(f"<BI{len(flat)}d")
         else:
-            send(out, VALUES, results.tobytes())
+            data = frame.pack(VALUES, 8 * len(flat), *flat)
+            while data:
+                data = data[os.write(out, data) :]
 
 
 def stand_in_for_init():

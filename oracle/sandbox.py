@@ -184,6 +184,7 @@ class RewardWorker:
         self._stdin, self._stdout = self._proc.stdin.fileno(), self._proc.stdout.fileno()
         self._poll = select.poll()
         self._poll.register(self._stdout, select.POLLIN)
+        os.set_blocking(self._stdout, False)
         message = json.dumps(init).encode()
         self._write(struct.pack("<I", len(message)) + message)
         self._read_frame(self.limits.load_seconds, "loading the file")
@@ -246,13 +247,13 @@ class RewardWorker:
         batch = np.ascontiguousarray(batch, dtype=np.float64)
         if batch.shape != (self.n_envs, self._row):
             raise ValueError(f"batch shape {batch.shape} != {(self.n_envs, self._row)}")
-        self._write(batch.tobytes())
+        self._write(batch)
         kind, payload = self._read_frame(self.limits.call_seconds, "computing one step's rewards")
         offset = 0
         if kind == 0:
             (names_len,) = struct.unpack_from("<I", payload)
             try:
-                self.term_names = json.loads(payload[4 : 4 + names_len])
+                self.term_names = json.loads(bytes(payload[4 : 4 + names_len]))
             except ValueError as exc:
                 self.close()
                 raise CandidateFailure(
@@ -267,43 +268,48 @@ class RewardWorker:
 
     # -- framing
 
-    def _write(self, data: bytes) -> None:
-        view = memoryview(data)
+    def _write(self, data) -> None:
+        view = memoryview(data).cast("B")
         try:
             while view:
                 view = view[os.write(self._stdin, view) :]
         except OSError:
             raise self._death("while receiving a state batch") from None
 
-    def _read_frame(self, seconds: float, doing: str) -> tuple[int, bytes]:
+    def _read_frame(self, seconds: float, doing: str) -> tuple[int, memoryview]:
         deadline = time.monotonic() + seconds
         data = self._read(5, deadline, doing, more=True)
         kind, length = struct.unpack_from("<BI", data)
         if len(data) < 5 + length:
             data += self._read(5 + length - len(data), deadline, doing)
-        payload = data[5 : 5 + length]
+        payload = memoryview(data)[5 : 5 + length]  # a view: the reply is not copied again
         if kind != 1:
             return kind, payload
         self.close()
-        failure = json.loads(payload)
+        failure = json.loads(bytes(payload))
         raise CandidateFailure(failure["kind"], failure["message"], failure.get("traceback") or "")
 
     def _read(self, n: int, deadline: float, doing: str, more: bool = False) -> bytes:
-        # One frame normally arrives in one read: the worker writes it with one call.
+        # One frame normally arrives in one read: the worker writes it with one call. The pipe is
+        # non-blocking, and the reply is usually there already when we look (the worker, woken by our
+        # write, runs first on our CPU), so we poll only when a read finds nothing: one syscall less.
         chunks, got = [], 0
         while got < n:
-            left = deadline - time.monotonic()
-            if left <= 0 or not self._poll.poll(left * 1000):
-                self.close()
-                raise CandidateFailure(
-                    "timeout", f"the reward took longer than {self._limit_for(doing):g} s {doing}"
-                )
-            chunk = os.read(self._stdout, 1 << 16 if more else n - got)
+            try:
+                chunk = os.read(self._stdout, 1 << 16 if more else n - got)
+            except BlockingIOError:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._poll.poll(left * 1000):
+                    self.close()
+                    raise CandidateFailure(
+                        "timeout", f"the reward took longer than {self._limit_for(doing):g} s {doing}"
+                    ) from None
+                continue
             if not chunk:
                 raise self._death(doing)
             chunks.append(chunk)
             got += len(chunk)
-        return b"".join(chunks)
+        return chunks[0] if len(chunks) == 1 else b"".join(chunks)
 
     def _limit_for(self, doing: str) -> float:
         return self.limits.load_seconds if doing == "loading the file" else self.limits.call_seconds
