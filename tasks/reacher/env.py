@@ -88,6 +88,7 @@ STATE_FIELDS = (
     ),
 )
 
+
 def _offsets() -> dict[str, slice | int]:
     """Where each field of STATE_FIELDS sits in the packed vector (tasks/state.py's layout)."""
     at, offset = {}, 0

@@ -1,0 +1,73 @@
+"""The README's per-task table: a task's reference and sparse rewards trained on one profile.
+
+Run:  .venv/bin/python benchmarks/task_table.py [--task reacher] [--profile standard] [--seed 0]
+                                               [--workers 2]
+
+Both rewards train at once, one per core (`evaluate_batch`), as a round's candidates do; the wall
+time per candidate is therefore the time under a full machine. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+import oracle
+import tasks
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--task", default="reacher")
+    parser.add_argument("--profile", default="standard")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+
+    task = tasks.make(args.task)
+    files = {"reference": tasks.reference_reward_file(task), "sparse": tasks.sparse_reward_file(task)}
+    candidates = [
+        (f"{label}_reward.py", path.read_text()) for label, path in files.items() if path is not None
+    ]
+    total = task.spec.profile(args.profile).timesteps
+    lock = threading.Lock()
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        transient=True,
+    ) as bar:
+        jobs = {file: bar.add_task(file, total=total) for file, _ in candidates}
+
+        def progress(file: str, done: int, _total: int) -> None:
+            with lock:
+                bar.update(jobs[file], completed=done)
+
+        results = oracle.evaluate_batch(
+            args.task, candidates, args.seed, args.profile, workers=args.workers, progress=progress
+        )
+    key = task.spec.metric.key
+    print(f"| reward | {key} (best checkpoint) | at timestep | {key} final | wall time per candidate |")
+    print("|---|---|---|---|---|")
+    for result in results:
+        if result.error is not None:
+            print(f"| {result.file} | failed: {result.error.kind} | | | {result.seconds / 60:.1f} min |")
+            continue
+        print(
+            f"| `{result.file}` | {result.score:.2f} | {result.best_checkpoint:,} | "
+            f"{result.metrics[f'{key}_final']:.2f} | {result.seconds / 60:.1f} min "
+            f"({result.train_seconds / 60:.1f} training, {result.score_seconds:.0f} s scoring) |"
+        )
+    print(
+        f"\n{args.task}, profile {args.profile} ({total:,} timesteps), seed {args.seed}, "
+        f"{args.workers} candidates at once",
+        file=sys.stderr,
+    )
+
+
+if __name__ == "__main__":
+    main()
