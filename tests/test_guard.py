@@ -1018,3 +1018,16 @@ def test_every_public_name_is_listed_in_all():
     public = {name for name in vars(guard) if not name.startswith("_") and callable(getattr(guard, name))}
     public -= {"Path", "annotations"}
     assert public <= set(guard.__all__)
+
+
+@pytest.mark.parametrize(
+    "name", ["main", "explore/probe", "abcd", "0123456789abcdef0123456789abcdef01234567"]
+)
+def test_check_revision_accepts_branches_and_commit_hashes(name):
+    assert guard.check_revision(name) in (name, f"explore/{name}")
+
+
+@pytest.mark.parametrize("name", ["-p", "HEAD~1", "main..explore/x", "A1B2C3D4", "x" * 41, ""])
+def test_check_revision_refuses_options_ranges_and_other_refs(name):
+    message = refusal(lambda: guard.check_revision(name))
+    assert "commit hash" in message

@@ -42,6 +42,7 @@ __all__ = [
     "check_line_range",
     "check_max_points",
     "check_regex",
+    "check_revision",
     "check_round_id",
     "explore_branch",
     "make_cursor",
@@ -62,6 +63,7 @@ _WRITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 _PROBE_NAME = re.compile(r"[a-z0-9][a-z0-9_-]{0,39}")
 _RESERVED_PROBES = frozenset({"main", "master", "head"})
 _CURSOR = re.compile(r"0|[1-9][0-9]{0,17}")
+_COMMIT = re.compile(r"[0-9a-f]{4,40}")
 _BRACES = re.compile(r"\{(\d*)(,?)(\d*)\}")
 _FLAGS = re.compile(r"\(\?[aiLmsux]*(?:-[imsx]*)?[:)]")
 
@@ -271,6 +273,19 @@ def check_branch(name: str) -> str:
     except GuardError:
         raise GuardError(
             "Branches are 'main' or 'explore/<name>' (<name>: 1 to 40 of a-z, 0-9, '_', '-'); "
+            f"got {_show(name)}."
+        ) from None
+
+
+def check_revision(name: str) -> str:
+    """A version to compare: a branch (`main`, `explore/<name>`) or a commit hash of 4 to 40 hex digits."""
+    if isinstance(name, str) and _COMMIT.fullmatch(name):
+        return name
+    try:
+        return check_branch(name)
+    except GuardError:
+        raise GuardError(
+            "Versions are 'main', 'explore/<name>' or a commit hash of 4 to 40 lowercase hex digits; "
             f"got {_show(name)}."
         ) from None
 

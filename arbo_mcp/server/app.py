@@ -1,0 +1,214 @@
+"""`build_server`: the agent-facing MCP server of one run, with its tools, resources and prompt."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import re
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import mcp_types
+from mcp.server.context import ServerRequestContext
+from mcp.server.mcpserver import MCPServer
+from mcp.server.mcpserver.exceptions import ResourceError, ResourceNotFoundError, ToolError
+from mcp.server.subscriptions import InMemorySubscriptionBus
+from mcp.shared.exceptions import MCPError
+
+from arbo_mcp.server import reads, writes
+from arbo_mcp.server.history import HistoryIndex
+from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
+from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round
+from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_instruction
+
+__all__ = ["OBSERVATIONS_URI", "ROUND_URI", "TOOLS", "ServerSettings", "build_server"]
+
+TOOLS = frozenset(
+    {
+        "get_round",
+        "list_rounds",
+        "list_candidates",
+        "get_candidate",
+        "get_curves",
+        "get_traceback",
+        "read_file",
+        "search_files",
+        "get_lineage",
+        "diff",
+        "checkout",
+        "merge",
+        "write_candidate",
+        "write_analysis",
+        "commit_round",
+        "wait_for_next_round",
+    }
+)
+"""The tool names: the contract with every agent."""
+
+SUBSCRIBABLE = frozenset({ROUND_URI, OBSERVATIONS_URI})
+
+INSTRUCTIONS = (
+    "arbo-mcp serves one reward-design search. Read the round with get_round (or the prompt "
+    "reward_design), the history with list_rounds, list_candidates, get_curves and get_traceback, the "
+    "files with read_file and search_files; then checkout, write_candidate, write_analysis and "
+    "commit_round once. Subscribe to arbo://round/current to learn when the next round starts."
+)
+
+_ACCEPTANCE_KEY = re.compile(r"steered by `([^`]+)`")
+
+
+def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
+    """The MCP server for the run directory in `settings`; nothing is read until a client asks."""
+    if not isinstance(settings, ServerSettings):
+        settings = ServerSettings(run=Path(settings))
+    layout = RunLayout(settings.run)
+    bus = InMemorySubscriptionBus()
+    history = HistoryIndex(layout.mirror)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_: MCPServer[RunState]) -> AsyncIterator[RunState]:
+        async with run_state(settings, bus, history) as state:
+            yield state
+
+    server: MCPServer[RunState] = MCPServer(
+        "arbo-mcp",
+        title="arbo-mcp: reward design workspace",
+        instructions=INSTRUCTIONS,
+        lifespan=lifespan,
+        subscriptions=bus,
+        log_level="WARNING",
+    )
+    reads.register(server)
+    writes.register(server)
+    _register_resources(server, layout, history)
+    _register_prompt(server, layout)
+    _register_legacy_subscriptions(server)
+    return server
+
+
+def _read_text(path: Path, what: str) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ResourceNotFoundError(f"{what} does not exist yet in this run.") from None
+
+
+def _register_resources(server: MCPServer[RunState], layout: RunLayout, history: HistoryIndex) -> None:
+    @server.resource(ROUND_URI, name="current_round", mime_type="application/json")
+    def round_current() -> str:
+        """The round the host has published: number, mode, steering prompt, state, budget and incumbent.
+        Subscribe to it to hear when the next round starts."""
+        try:
+            return read_round(layout).model_dump_json(indent=2)
+        except WorkspaceError as error:
+            raise ResourceNotFoundError(str(error)) from None
+
+    @server.resource("arbo://task", name="task", mime_type="text/markdown")
+    def task() -> str:
+        """TASK.md: the task's description, reward contract, acceptance metric and budget."""
+        return _read_text(layout.task_md, "TASK.md")
+
+    @server.resource(OBSERVATIONS_URI, name="observations", mime_type="application/jsonl")
+    def observations() -> str:
+        """Every past round as one JSON line (the read-only mirror .arbo_history/observations.jsonl)."""
+        return layout.mirror.read_text(encoding="utf-8") if layout.mirror.exists() else ""
+
+    def candidate(round: str, file: str) -> Any:
+        row = history.candidate(f"{RunLayout.iteration_name(_round_number(round))}/{file}")
+        if row is None:
+            raise ResourceNotFoundError(
+                f"No recorded candidate {file!r} in round {round}: see list_candidates."
+            )
+        return row
+
+    @server.resource(
+        "arbo://candidates/{round}/{file}/code", name="candidate_code", mime_type="text/x-python"
+    )
+    def candidate_code(round: str, file: str) -> str:
+        """A candidate's code as committed, e.g. arbo://candidates/3/reward2.py/code."""
+        row = candidate(round, file)
+        if row.observation.commit is None:
+            raise ResourceNotFoundError("This candidate's round has no commit.")
+        try:
+            with WorkspaceRepo(layout) as repo:
+                return repo.read_file_at(row.observation.commit, row.record.file)
+        except WorkspaceError as error:
+            raise ResourceError(str(error)) from None
+
+    @server.resource(
+        "arbo://candidates/{round}/{file}/curves", name="candidate_curves", mime_type="application/json"
+    )
+    def candidate_curves(round: str, file: str) -> str:
+        """A candidate's full training curves, undownsampled, as JSON {term: {timesteps, values}}."""
+        record = candidate(round, file).record
+        return json.dumps({name: s.model_dump(mode="json") for name, s in record.series.items()})
+
+    @server.resource(
+        "arbo://candidates/{round}/{file}/traceback", name="candidate_traceback", mime_type="text/plain"
+    )
+    def candidate_traceback(round: str, file: str) -> str:
+        """A candidate's failure: its kind, message and traceback (empty if it trained)."""
+        error = candidate(round, file).record.error
+        return "" if error is None else f"{error.kind}: {error.message}\n\n{error.traceback}"
+
+
+def _round_number(text: str) -> int:
+    if not text.isdigit() or not 1 <= int(text) <= 99_999:
+        raise ResourceNotFoundError(f"Rounds are whole numbers from 1; got {text[:20]!r}.")
+    return int(text)
+
+
+def _register_prompt(server: MCPServer[RunState], layout: RunLayout) -> None:
+    @server.prompt(name=INSTRUCTION_NAME, description=INSTRUCTION_DESCRIPTION)
+    def reward_design() -> str:
+        """The instruction for the current round, with the task prompt and the round's steering prompt."""
+        try:
+            round_state = read_round(layout)
+        except WorkspaceError as error:
+            raise ToolError(str(error)) from None
+        task_prompt = _read_text(layout.task_md, "TASK.md")
+        found = _ACCEPTANCE_KEY.search(task_prompt)
+        instruction = render_instruction(
+            round_number=round_state.round,
+            candidate_dir=round_state.candidate_dir,
+            acceptance_key=found[1] if found else "the acceptance metric",
+            n_max=round_state.n_max,
+            samples_used=round_state.samples_used,
+            max_samples=round_state.samples_max,
+            attempts_used=round_state.attempts_used,
+            max_attempts=round_state.attempts_max,
+            incumbent=round_state.incumbent,
+            deadline=round_state.deadline.isoformat() if round_state.deadline else None,
+        )
+        parts = (instruction, task_prompt, round_state.steering_prompt)
+        return "\n\n---\n\n".join(part.strip() for part in parts) + "\n"
+
+
+def _register_legacy_subscriptions(server: MCPServer[RunState]) -> None:
+    # MCPServer serves the 2026 `subscriptions/listen` itself; the 2025 pair is ours to serve, and the
+    # SDK offers no MCPServer-level hook for a spec method, so it goes on the low-level server.
+    async def subscribe(
+        ctx: ServerRequestContext[RunState], params: mcp_types.SubscribeRequestParams
+    ) -> mcp_types.EmptyResult:
+        if params.uri not in SUBSCRIBABLE:
+            raise _invalid(params.uri)
+        ctx.lifespan_context.subscribe(ctx.session, params.uri)
+        return mcp_types.EmptyResult()
+
+    async def unsubscribe(
+        ctx: ServerRequestContext[RunState], params: mcp_types.UnsubscribeRequestParams
+    ) -> mcp_types.EmptyResult:
+        ctx.lifespan_context.unsubscribe(ctx.session, params.uri)
+        return mcp_types.EmptyResult()
+
+    lowlevel = server._lowlevel_server
+    lowlevel.add_request_handler("resources/subscribe", mcp_types.SubscribeRequestParams, subscribe)
+    lowlevel.add_request_handler("resources/unsubscribe", mcp_types.UnsubscribeRequestParams, unsubscribe)
+
+
+def _invalid(uri: str) -> MCPError:
+    return MCPError(
+        code=mcp_types.INVALID_PARAMS,
+        message=f"Subscriptions are offered for {', '.join(sorted(SUBSCRIBABLE))}; not for {uri[:80]!r}.",
+    )

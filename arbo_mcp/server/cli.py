@@ -1,0 +1,80 @@
+"""`arbo-mcp --run RUN [--http HOST:PORT]`: serve one run to an agent over stdio or streamable HTTP."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import sys
+from pathlib import Path
+
+import anyio
+
+from arbo_mcp.server.app import build_server
+from arbo_mcp.server.state import ServerSettings
+
+DEFAULT_HOST = "127.0.0.1"
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """`HOST:PORT`, `:PORT` or `PORT` (host 127.0.0.1); `[::1]:PORT` for IPv6."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = "", text
+    host = host.strip("[]") or DEFAULT_HOST
+    if not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT with a port from 0 to 65535, got {text!r}")
+    return host, int(port)
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="arbo-mcp", description="Serve one arbo run's workspace to an agent over MCP."
+    )
+    parser.add_argument("--run", required=True, type=Path, help="the run directory, runs/<run-id>/")
+    parser.add_argument(
+        "--http",
+        metavar="HOST:PORT",
+        type=parse_address,
+        help="serve streamable HTTP at http://HOST:PORT/mcp instead of stdio (host defaults to 127.0.0.1)",
+    )
+    parser.add_argument(
+        "--allow-remote",
+        action="store_true",
+        help="allow --http on a non-loopback address (the server has no authentication)",
+    )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    run = args.run.resolve()
+    if not (run / "workspace").is_dir():
+        print(f"arbo-mcp: {run} is not a run directory (it has no workspace/)", file=sys.stderr)
+        return 2
+    server = build_server(ServerSettings(run=run))
+    if args.http is None:
+        anyio.run(server.run_stdio_async)
+        return 0
+    host, port = args.http
+    if not is_loopback(host) and not args.allow_remote:
+        print(
+            f"arbo-mcp: refusing to serve on {host}, which is not a loopback address: the server has no "
+            "authentication; pass --allow-remote to do it anyway",
+            file=sys.stderr,
+        )
+        return 2
+    anyio.run(lambda: server.run_streamable_http_async(host=host, port=port))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,404 @@
+"""The read tools: the round, the history, curves, tracebacks, files, lineage and diffs. None of them writes."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Annotated, Any, Literal
+
+from mcp.server.mcpserver import Context, MCPServer
+from mcp.server.mcpserver.exceptions import ToolError
+from mcp_types import ToolAnnotations
+from pydantic import Field
+
+from arbo_mcp.server import files, guard
+from arbo_mcp.server.history import HistoryIndex, Row, downsample
+from arbo_mcp.server.models import (
+    DEFAULT_CANDIDATE_FIELDS,
+    CandidateDetail,
+    CandidateField,
+    CandidatesPage,
+    Curves,
+    DiffView,
+    FileSlice,
+    LineageCandidate,
+    LineageCommit,
+    LineageView,
+    RoundsPage,
+    RoundSummary,
+    SearchMatch,
+    SearchResult,
+    TracebackView,
+)
+from arbo_mcp.server.state import RunState, lifespan_state
+from arbo_mcp.workspace import FailureKind, Observation, RoundState, WorkspaceError, read_round
+
+MAX_PAGE = 500
+READ_ONLY = ToolAnnotations(read_only_hint=True, idempotent_hint=True, open_world_hint=False)
+
+Limit = Annotated[int, Field(ge=1, le=500, description="Most items to return in one page.")]
+Cursor = Annotated[str | None, Field(description="next_cursor of the previous page; omit for the first.")]
+CandidateFile = Annotated[
+    str,
+    Field(description="The candidate's workspace path, as in the observations: iteration_003/reward2.py."),
+]
+
+
+@contextlib.contextmanager
+def refusals() -> Iterator[None]:
+    """Turn the guard's and the workspace's refusals into tool errors the agent reads."""
+    try:
+        yield
+    except (guard.GuardError, WorkspaceError) as error:
+        raise ToolError(str(error)) from error
+
+
+def current_round(state: RunState) -> RoundState:
+    with refusals():
+        return read_round(state.layout)
+
+
+def page(items: list[Any], limit: int, cursor: str | None) -> tuple[list[Any], dict[str, Any]]:
+    """One page of `items` and the page's bookkeeping fields."""
+    guard.check_limit(limit, MAX_PAGE)
+    start = guard.check_cursor(cursor)
+    chunk = items[start : start + limit]
+    more = start + limit < len(items)
+    return chunk, {
+        "total": len(items),
+        "truncated": more,
+        "next_cursor": guard.make_cursor(start + limit) if more else None,
+    }
+
+
+def candidate_value(row: Row, name: CandidateField) -> Any:
+    record, observation = row.record, row.observation
+    match name:
+        case "round":
+            return row.round
+        case "failure_kind":
+            return row.failure_kind
+        case "failure_message":
+            return record.error.message if record.error is not None else None
+        case "mode" | "decision" | "branch" | "commit":
+            return getattr(observation, name)
+        case "terms":
+            return sorted(record.series)
+        case _:
+            return getattr(record, name)
+
+
+def select_candidates(
+    history: HistoryIndex,
+    *,
+    round: int | None,
+    min_score: float | None,
+    failure: str | None,
+    sort: str,
+    descending: bool,
+) -> list[Row]:
+    """The rows that pass the filters, in the asked order (unscored candidates last when sorting by score)."""
+
+    def keep(row: Row) -> bool:
+        kind = row.failure_kind
+        return (
+            (round is None or row.round == round)
+            and (min_score is None or (row.score is not None and row.score >= min_score))
+            and (
+                failure is None
+                or (failure == "ok" and kind is None)
+                or (failure == "any" and kind is not None)
+                or kind == failure
+            )
+        )
+
+    if sort == "score":
+        scored = history.rows_by_score(min_score)
+        ordered = scored if descending else scored[::-1]
+        picked = ordered if round is None and failure is None else [row for row in ordered if keep(row)]
+        if min_score is None:
+            picked = picked + [row for row in history.rows() if row.score is None and keep(row)]
+        return picked
+    rows = history.rows()
+    return [row for row in (reversed(rows) if descending else rows) if keep(row)]
+
+
+def summarise(o: Observation) -> RoundSummary:
+    """A round's line without its candidates' records."""
+    scored = [c for c in o.raw.candidates if c.score is not None]
+    return RoundSummary(
+        round=o.round,
+        mode=o.mode,
+        decision=o.decision,
+        reward=o.reward,
+        commit=o.commit,
+        branch=o.branch,
+        parent=o.parent,
+        samples_used=o.samples_used,
+        attempts_used=o.attempts_used,
+        candidates=len(o.raw.candidates),
+        failed=sum(1 for c in o.raw.candidates if not c.ok),
+        best_file=max(scored, key=lambda c: c.score).file if scored else None,
+        events=list(o.events),
+    )
+
+
+def find_candidate(state: RunState, file: str) -> Row:
+    row = state.history.candidate(file)
+    if row is None:
+        raise ToolError(
+            f"No recorded candidate is named {file[:80]!r}: give a path from list_candidates, such as "
+            "'iteration_001/reward1.py'."
+        )
+    return row
+
+
+def register(server: MCPServer) -> None:
+    """Add the read tools to `server`."""
+
+    @server.tool(annotations=READ_ONLY)
+    async def get_round(ctx: Context) -> RoundState:
+        """The round the host has published: number, mode, steering prompt, state, candidate folder,
+        N_max, budget used and left, the bootstrap commit and the incumbent. Start every round here."""
+        return current_round(lifespan_state(ctx))
+
+    @server.tool(annotations=READ_ONLY)
+    async def list_rounds(ctx: Context, limit: Limit = 50, cursor: Cursor = None) -> RoundsPage:
+        """One summary per past round, oldest first: mode, decision, best reward, commit, branch, budget
+        counts, candidate and failure counts, host events. Paginated."""
+        with refusals():
+            chunk, meta = page(lifespan_state(ctx).history.observations(), limit, cursor)
+        return RoundsPage(rounds=[summarise(o) for o in chunk], **meta)
+
+    @server.tool(annotations=READ_ONLY)
+    async def list_candidates(
+        ctx: Context,
+        round: Annotated[int | None, Field(ge=1, description="Only this round's candidates.")] = None,
+        min_score: Annotated[
+            float | None, Field(description="Only candidates scoring at least this.")
+        ] = None,
+        failure: Annotated[
+            FailureKind | Literal["ok", "any"] | None,
+            Field(description="'ok' (scored), 'any' (failed), or one failure kind such as 'exception'."),
+        ] = None,
+        sort: Annotated[
+            Literal["score", "round"], Field(description="Order by score or by round.")
+        ] = "score",
+        descending: Annotated[bool, Field(description="Highest score / latest round first.")] = True,
+        fields: Annotated[
+            list[CandidateField] | None,
+            Field(description="Columns to return; default round, file, score, failure_kind."),
+        ] = None,
+        limit: Limit = 50,
+        cursor: Cursor = None,
+    ) -> CandidatesPage:
+        """Candidates across every round, filtered by round, minimum score or failure, sorted by score or
+        round, with only the columns asked for (metrics and terms are large: ask for them when needed).
+        Unscored candidates come last when sorting by score. Paginated."""
+        chosen = list(dict.fromkeys(fields or DEFAULT_CANDIDATE_FIELDS))
+        history = lifespan_state(ctx).history
+        with refusals():
+            if round is not None:
+                guard.check_round_id(round, len(history.observations()))
+            rows = select_candidates(
+                history,
+                round=round,
+                min_score=min_score,
+                failure=failure,
+                sort=sort,
+                descending=descending,
+            )
+            chunk, meta = page(rows, limit, cursor)
+        return CandidatesPage(
+            fields=chosen,
+            candidates=[{name: candidate_value(row, name) for name in chosen} for row in chunk],
+            **meta,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def get_candidate(ctx: Context, file: CandidateFile) -> CandidateDetail:
+        """One candidate's code (as committed) and its full record: score, failure, metrics, the names
+        of its curves, training log tail. Curves themselves come from get_curves."""
+        state = lifespan_state(ctx)
+        row = find_candidate(state, file)
+        record, observation = row.record, row.observation
+        code = None
+        if observation.commit is not None:
+            with contextlib.suppress(WorkspaceError), state.repo() as repo:
+                code = repo.read_file_at(observation.commit, record.file)
+        return CandidateDetail(
+            round=row.round,
+            file=record.file,
+            mode=observation.mode,
+            decision=observation.decision,
+            commit=observation.commit,
+            branch=observation.branch,
+            score=record.score,
+            failure_kind=row.failure_kind,
+            failure_message=record.error.message if record.error is not None else None,
+            duplicate=record.duplicate,
+            metrics=record.metrics,
+            terms={name: len(series.values) for name, series in sorted(record.series.items())},
+            train_log=record.train_log,
+            code_sha=record.code_sha,
+            seconds=record.seconds,
+            timesteps=record.timesteps,
+            code=code,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def get_curves(
+        ctx: Context,
+        file: CandidateFile,
+        terms: Annotated[
+            list[str] | None, Field(description="Curve names, e.g. gpt_reward, rew_distance; default all.")
+        ] = None,
+        max_points: Annotated[int, Field(ge=2, le=10_000, description="Most points per curve.")] = 100,
+    ) -> Curves:
+        """A candidate's per-term training curves (gpt_reward, rew_<term>, and the acceptance metric per
+        checkpoint), each evenly downsampled to max_points, first and last points kept."""
+        with refusals():
+            guard.check_max_points(max_points)
+        record = find_candidate(lifespan_state(ctx), file).record
+        names = list(dict.fromkeys(terms)) if terms else sorted(record.series)
+        unknown = [name for name in names if name not in record.series]
+        if unknown:
+            raise ToolError(
+                f"{record.file} has no curve {unknown[0][:60]!r}; its curves are: {', '.join(sorted(record.series))}."
+            )
+        curves = {name: downsample(record.series[name], max_points) for name in names}
+        return Curves(
+            file=record.file,
+            available=sorted(record.series),
+            curves=curves,
+            downsampled=any(len(record.series[n].values) > max_points for n in names),
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def get_traceback(ctx: Context, file: CandidateFile) -> TracebackView:
+        """Why a candidate failed: the named failure, its message, the candidate's own traceback and
+        the training log tail. Fix a crash before judging the idea behind it."""
+        record = find_candidate(lifespan_state(ctx), file).record
+        error = record.error
+        return TracebackView(
+            file=record.file,
+            failed=error is not None,
+            kind=error.kind if error else None,
+            message=error.message if error else "",
+            traceback=error.traceback if error else "",
+            train_log=record.train_log,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def read_file(
+        ctx: Context,
+        path: Annotated[
+            str, Field(description="Workspace-relative path, e.g. env.py or iteration_002/reward1.py.")
+        ],
+        start_line: Annotated[int, Field(ge=1, description="First line to return (1-based).")] = 1,
+        end_line: Annotated[
+            int | None, Field(ge=1, description="Last line (inclusive); default the end.")
+        ] = None,
+    ) -> FileSlice:
+        """Any text file of the workspace, whole or a range of lines (at most 2,000 lines or 256 KB per
+        call; `truncated` says when to ask for more). Start with env.py."""
+        state = lifespan_state(ctx)
+        with refusals():
+            start, end = guard.check_line_range(start_line, end_line)
+            target = guard.resolve_read_path(state.workspace, path)
+            part = files.read_lines(target, start, end)
+        return FileSlice(
+            path=target.relative_to(state.workspace.resolve()).as_posix(),
+            start_line=part.start,
+            end_line=part.end,
+            total_lines=part.total,
+            text=part.text,
+            truncated=part.truncated,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def search_files(
+        ctx: Context,
+        pattern: Annotated[str, Field(description="A Python regular expression, e.g. 'def compute_reward'.")],
+        under: Annotated[str, Field(description="Folder or file to search, workspace-relative.")] = ".",
+        ignore_case: bool = False,
+        limit: Limit = 100,
+        cursor: Cursor = None,
+    ) -> SearchResult:
+        """Lines matching a regular expression in the workspace's text files (.git excluded, symbolic
+        links not followed, at most 16 MB scanned per call). Paginated by match."""
+        state = lifespan_state(ctx)
+        with refusals():
+            compiled = guard.check_regex(pattern, ignore_case=ignore_case)
+            target = guard.resolve_read_path(state.workspace, under)
+            if not target.exists():
+                raise guard.GuardError(
+                    f"search_files searches a folder or file that exists; {under[:60]!r} does not."
+                )
+            scan = files.search(state.workspace.resolve(), target, compiled)
+            chunk, meta = page(scan.hits, limit, cursor)
+        return SearchResult(
+            matches=[SearchMatch(path=h.path, line=h.line, text=h.text) for h in chunk],
+            files_scanned=scan.scanned,
+            files_skipped=scan.skipped,
+            scan_capped=scan.capped,
+            **meta,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def get_lineage(ctx: Context, limit: Limit = 200, cursor: Cursor = None) -> LineageView:
+        """The search tree: every branch and its head, and every commit on a branch (oldest first) with
+        its parents, the branches it heads, the round it records and the candidates trained from it with
+        their scores. Paginated by commit."""
+        state = lifespan_state(ctx)
+        with refusals(), state.repo() as repo:
+            lineage = repo.lineage()
+        by_commit = state.history.by_commit()
+        heads: dict[str, list[str]] = {}
+        for branch in lineage.branches:
+            heads.setdefault(branch.head, []).append(branch.name)
+        commits = [
+            LineageCommit(
+                sha=c.sha,
+                parents=c.parents,
+                subject=c.subject,
+                heads=heads.get(c.sha, []),
+                files=c.files,
+                round=by_commit[c.sha][0].round if by_commit.get(c.sha) else None,
+                candidates=[
+                    LineageCandidate(round=r.round, file=r.record.file, score=r.record.score)
+                    for r in by_commit.get(c.sha, [])
+                ],
+            )
+            for c in lineage.commits
+        ]
+        with refusals():
+            chunk, meta = page(commits, limit, cursor)
+        return LineageView(
+            bootstrap_sha=lineage.bootstrap_sha,
+            current_branch=lineage.current_branch,
+            branches={b.name: b.head for b in lineage.branches},
+            commits=chunk,
+            **meta,
+        )
+
+    @server.tool(annotations=READ_ONLY)
+    async def diff(
+        ctx: Context,
+        base: Annotated[str, Field(description="main, explore/<name> or a commit hash.")],
+        head: Annotated[
+            str | None, Field(description="Another version; omit to compare base with the working tree.")
+        ] = None,
+        path: Annotated[str | None, Field(description="Limit the diff to this workspace path.")] = None,
+    ) -> DiffView:
+        """A unified diff between two versions (branches or commits), or between one version and the
+        uncommitted working tree; optionally one path only. Cut at 200 KB."""
+        state = lifespan_state(ctx)
+        with refusals():
+            base = guard.check_revision(base)
+            head = guard.check_revision(head) if head is not None else None
+            if path is not None:
+                resolved = guard.resolve_read_path(state.workspace, path)
+                path = resolved.relative_to(state.workspace.resolve()).as_posix()
+            text, changed, truncated = files.git_diff(state.workspace, base, head, path)
+        return DiffView(base=base, head=head or "working tree", files=changed, diff=text, truncated=truncated)

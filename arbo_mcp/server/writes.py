@@ -1,0 +1,213 @@
+"""The write tools: branches, this round's candidates and notes, the round's one commit, and the wait.
+
+Nothing here trains, evaluates or writes observations. Writes happen only while the round is
+`proposing`, one at a time (the state's write lock), and only where the guard allows.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Annotated
+
+import anyio
+from mcp.server.mcpserver import Context, MCPServer
+from mcp.server.mcpserver.exceptions import ToolError
+from mcp_types import ToolAnnotations
+from pydantic import Field
+
+from arbo_mcp.server import files, guard
+from arbo_mcp.server.models import CheckoutResult, CommitResult, MergeResult, WaitResult, WriteResult
+from arbo_mcp.server.reads import current_round, refusals
+from arbo_mcp.server.state import RunState, lifespan_state
+from arbo_mcp.workspace import MAIN, RoundFileError, RoundState, read_round, write_round
+
+WRITE = ToolAnnotations(read_only_hint=False, destructive_hint=False, open_world_hint=False)
+REPLACING = ToolAnnotations(
+    read_only_hint=False, destructive_hint=True, idempotent_hint=True, open_world_hint=False
+)
+WAIT = ToolAnnotations(read_only_hint=True, open_world_hint=False)
+
+
+def proposing_round(state: RunState) -> RoundState:
+    """The current round, if the agent may still write to it."""
+    round_state = current_round(state)
+    if round_state.state != "proposing":
+        raise ToolError(
+            f"Round {round_state.round} is {round_state.state}: writes and commit_round are allowed only "
+            "while a round is proposing; call wait_for_next_round for the next one."
+        )
+    return round_state
+
+
+def round_subject(number: int) -> str:
+    return f"Round {number}:"
+
+
+def register(server: MCPServer) -> None:
+    """Add the write tools to `server`."""
+
+    @server.tool(annotations=WRITE)
+    async def checkout(
+        ctx: Context,
+        branch: Annotated[
+            str, Field(description="'main', or 'explore/<name>' (created from the bootstrap commit if new).")
+        ],
+    ) -> CheckoutResult:
+        """Switch to main (exploit rounds), or to explore/<name> (explore rounds): a new explore branch
+        is created from the bootstrap commit, not from main. Uncommitted files are carried along."""
+        state = lifespan_state(ctx)
+        async with state.write_lock:
+            proposing_round(state)
+            with refusals(), state.repo() as repo:
+                name = guard.check_branch(branch)
+                created = name != MAIN and name not in repo.branch_heads()
+                if created:
+                    repo.create_explore_branch(name)
+                else:
+                    repo.checkout(name)
+                return CheckoutResult(branch=repo.current_branch(), created=created, head=repo.head_sha())
+
+    @server.tool(annotations=WRITE)
+    async def merge(
+        ctx: Context,
+        branch: Annotated[str, Field(description="The explore/<name> branch to fold into main.")],
+    ) -> MergeResult:
+        """Fold an explore branch into main with a merge commit (check out main first). A conflict in
+        analysis.md takes the branch's version; any other conflict aborts the merge and says where."""
+        state = lifespan_state(ctx)
+        async with state.write_lock:
+            proposing_round(state)
+            with refusals(), state.repo() as repo:
+                name = guard.check_branch(branch)
+                return MergeResult(merged=name, commit=repo.merge(name))
+
+    @server.tool(annotations=REPLACING)
+    async def write_candidate(
+        ctx: Context,
+        index: Annotated[
+            int, Field(ge=1, description="Candidate number, 1 to N_max: writes reward<index>.py.")
+        ],
+        code: Annotated[
+            str, Field(description="The whole Python file, defining compute_reward(state, action).")
+        ],
+    ) -> WriteResult:
+        """Write this round's candidate reward<index>.py (replacing an earlier version). It is checked
+        at once, without running it: valid Python, and a top-level compute_reward(state, action) with
+        two positional parameters. A refused file costs no sample: fix it and write it again."""
+        state = lifespan_state(ctx)
+        async with state.write_lock:
+            round_state = proposing_round(state)
+            with refusals():
+                name = guard.candidate_filename(index, round_state.n_max)
+                text = guard.check_code_size(code)
+                files.check_candidate(text)
+                relative = f"{round_state.candidate_dir}/{name}"
+                target = guard.resolve_write_path(state.workspace, round_state.candidate_dir, relative)
+                replaced = files.write_file(target, text)
+        return WriteResult(path=relative, bytes=len(text.encode("utf-8")), replaced=replaced)
+
+    @server.tool(annotations=REPLACING)
+    async def write_analysis(
+        ctx: Context,
+        text: Annotated[
+            str, Field(description="The whole of analysis.md: evidence, one hypothesis per candidate.")
+        ],
+    ) -> WriteResult:
+        """Overwrite analysis.md, your belief for this round: the evidence you used and one hypothesis
+        per candidate (what it changes, what you expect in the metric and its terms)."""
+        state = lifespan_state(ctx)
+        async with state.write_lock:
+            round_state = proposing_round(state)
+            with refusals():
+                body = guard.check_analysis_size(text)
+                target = guard.resolve_write_path(
+                    state.workspace, round_state.candidate_dir, guard.ANALYSIS_FILE
+                )
+                replaced = files.write_file(target, body)
+        return WriteResult(path=guard.ANALYSIS_FILE, bytes=len(body.encode("utf-8")), replaced=replaced)
+
+    @server.tool(annotations=WRITE)
+    async def commit_round(
+        ctx: Context,
+        message: Annotated[
+            str, Field(max_length=500, description="One line saying what this round tries.")
+        ] = "candidates and analysis",
+    ) -> CommitResult:
+        """Make the round's one commit: this round's candidate folder and analysis.md, on the current
+        branch, then hand the round to the host for evaluation. Exactly one per round; nothing is scored
+        before it, and nothing can be changed after it."""
+        state = lifespan_state(ctx)
+        async with state.write_lock:
+            round_state = proposing_round(state)
+            number = round_state.round
+            with refusals(), state.repo() as repo:
+                earlier = next(
+                    (c for c in repo.lineage().commits if c.subject.startswith(round_subject(number))), None
+                )
+                if number in state.committed or earlier is not None:
+                    where = f" ({earlier.sha[:12]})" if earlier is not None else ""
+                    raise ToolError(
+                        f"Round {number} already has its one commit{where}: a round is committed exactly once; "
+                        "call wait_for_next_round for the next round."
+                    )
+                branch = repo.current_branch()
+                folder = guard.resolve_read_path(state.workspace, round_state.candidate_dir)
+                if not folder.is_dir() or not any(folder.glob("reward*.py")):
+                    raise ToolError(
+                        f"{round_state.candidate_dir}/ holds no candidate: write at least one with "
+                        "write_candidate before commit_round."
+                    )
+                paths = [round_state.candidate_dir]
+                if (state.workspace / guard.ANALYSIS_FILE).is_file():
+                    paths.append(guard.ANALYSIS_FILE)
+                sha = repo.commit(f"{round_subject(number)} {message.strip() or 'candidates'}", paths)
+                committed_files = repo.files_changed(sha)
+            state.committed.add(number)
+            # The host may have closed the round (its deadline) while this commit was made; never
+            # overwrite the round it published since.
+            if current_round(state) != round_state:
+                raise ToolError(
+                    f"Round {number} was closed by the host before this commit ({sha[:12]}) was handed over: "
+                    "the commit stays in the history but is not scored; call get_round for the current round."
+                )
+            write_round(state.layout, round_state.model_copy(update={"state": "evaluating"}))
+        return CommitResult(
+            round=number, commit=sha, branch=branch, files=committed_files, state="evaluating"
+        )
+
+    @server.tool(annotations=WAIT)
+    async def wait_for_next_round(
+        ctx: Context,
+        after_round: Annotated[
+            int | None,
+            Field(
+                ge=0, description="Return once a round later than this is published; default the current one."
+            ),
+        ] = None,
+        timeout_seconds: Annotated[
+            float, Field(gt=0, le=3600, description="Longest wait, in seconds.")
+        ] = 600,
+    ) -> WaitResult:
+        """Block until the host publishes a round later than `after_round` (or ends the run), or until
+        the timeout. Use it after commit_round when your session lasts across rounds, passing the round
+        you committed so a round published in between is not missed; then start again with get_round."""
+        state = lifespan_state(ctx)
+        timeout = min(timeout_seconds, state.settings.max_wait_seconds)
+        started = time.monotonic()
+        latest = _maybe_round(state)
+        start_round = after_round if after_round is not None else (latest.round if latest is not None else 0)
+        while True:
+            if latest is not None and (latest.round > start_round or latest.state == "done"):
+                return WaitResult(advanced=True, waited_seconds=time.monotonic() - started, round=latest)
+            remaining = timeout - (time.monotonic() - started)
+            if remaining <= 0:
+                return WaitResult(advanced=False, waited_seconds=time.monotonic() - started, round=latest)
+            await anyio.sleep(min(state.settings.poll_seconds, remaining))
+            latest = _maybe_round(state) or latest
+
+
+def _maybe_round(state: RunState) -> RoundState | None:
+    try:
+        return read_round(state.layout)
+    except RoundFileError:
+        return None
