@@ -81,34 +81,19 @@ def run_oracle(profile: str, timesteps: int, seed: int) -> dict:
 def run_plain(timesteps: int, seed: int) -> dict:
     import gymnasium as gym
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     import tasks
-    from oracle.algorithms import policy_kwargs
+    from oracle.algorithms import build_model
 
     training = tasks.make("reacher").spec.training
     torch.set_num_threads(1)
     torch.set_num_interop_threads(1)
     set_random_seed(seed)
     venv = DummyVecEnv([lambda: gym.make("Reacher-v5")] * training.n_envs)
-    env = VecNormalize(
-        venv,
-        norm_obs=training.normalize_obs,
-        norm_reward=training.normalize_reward,
-        gamma=training.hyperparameters.get("gamma", 0.99),
-    )
-    model = PPO(
-        training.policy,
-        env,
-        seed=seed,
-        verbose=0,
-        device="cpu",
-        policy_kwargs=policy_kwargs(training),
-        **training.hyperparameters,
-    )
+    model, _ = build_model(training, venv, seed)
     stamps: list[tuple[float, int]] = []
 
     class Stamps(BaseCallback):

@@ -34,6 +34,29 @@ def algorithm_class(training: TrainingConfig):
     raise ValueError(f"unsupported algorithm {training.algorithm!r}")
 
 
+def build_model(training: TrainingConfig, venv, seed: int):
+    """The task's algorithm on `venv`, behind VecNormalize as the configuration says; returns (model,
+    normalised env). The benchmark builds its plain-SB3 baseline with this too, so both sides match."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(
+        venv,
+        norm_obs=training.normalize_obs,
+        norm_reward=training.normalize_reward,
+        gamma=training.hyperparameters.get("gamma", 0.99),
+    )
+    model = algorithm_class(training)(
+        training.policy,
+        env,
+        seed=seed,
+        verbose=0,
+        device="cpu",
+        policy_kwargs=policy_kwargs(training),
+        **training.hyperparameters,
+    )
+    return model, env
+
+
 def fresh_policy(training: TrainingConfig, observation_space, action_space) -> torch.nn.Module:
     """A newly built policy network of the task's configuration, ready for load_state_dict."""
     policy_class = algorithm_class(training).policy_aliases[training.policy]

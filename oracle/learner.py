@@ -95,10 +95,10 @@ def train(job: dict[str, Any], events: EventStream) -> None:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import DummyVecEnv
 
     import tasks
-    from oracle.algorithms import algorithm_class, pin, policy_kwargs
+    from oracle.algorithms import build_model, pin
 
     pin(job.get("cpu"))
     task = tasks.make(job["task"])
@@ -131,21 +131,7 @@ def train(job: dict[str, Any], events: EventStream) -> None:
         worker.start()
         venv = DummyVecEnv([task.make_env for _ in range(training.n_envs)])
         relay = make_relay(venv, worker, spec)
-        env = VecNormalize(
-            relay,
-            norm_obs=training.normalize_obs,
-            norm_reward=training.normalize_reward,
-            gamma=training.hyperparameters.get("gamma", 0.99),
-        )
-        model = algorithm_class(training)(
-            training.policy,
-            env,
-            seed=seed,
-            verbose=0,
-            device="cpu",
-            policy_kwargs=policy_kwargs(training),
-            **training.hyperparameters,
-        )
+        model, env = build_model(training, relay, seed)
         thresholds = deque(round(total * (k + 1) / budget.checkpoints) for k in range(budget.checkpoints))
         started = time.monotonic()
 

@@ -43,3 +43,28 @@ def processes_with(marker: str) -> list[int]:
 needs_namespaces = pytest.mark.skipif(
     not oracle.namespaces_available(), reason="needs root and util-linux unshare (namespaces sandbox)"
 )
+
+
+# MCP server tests: a real run directory per test and an in-process client session on it.
+
+
+@pytest.fixture
+def anyio_backend():
+    return "asyncio"
+
+
+@pytest.fixture
+def run(tmp_path: Path):
+    from server_fixtures import build_run
+
+    return build_run(tmp_path / "run")
+
+
+@pytest.fixture
+async def client(run):
+    from mcp import Client
+
+    from arbo_mcp.server import build_server
+
+    async with Client(build_server(run.root)) as session:
+        yield session

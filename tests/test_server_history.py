@@ -2,21 +2,14 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
-from server_fixtures import CRASHING_REWARD, GOOD_REWARD, Run, build_run
+from server_fixtures import CRASHING_REWARD, GOOD_REWARD
 
 from arbo_mcp.server import files
 from arbo_mcp.server.guard import GuardError
 from arbo_mcp.server.history import HistoryIndex, downsample
 from arbo_mcp.server.reads import select_candidates
 from arbo_mcp.workspace import Series
-
-
-@pytest.fixture
-def run(tmp_path: Path) -> Run:
-    return build_run(tmp_path / "run")
 
 
 def test_the_index_parses_only_the_lines_the_host_appended(run):

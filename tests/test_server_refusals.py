@@ -3,32 +3,13 @@
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import pytest
-from mcp import Client
-from server_fixtures import GOOD_REWARD, Run, build_run, error_text, structured
+from server_fixtures import GOOD_REWARD, error_text, structured
 
-from arbo_mcp.server.app import build_server
 from arbo_mcp.workspace import write_round
 
 pytestmark = pytest.mark.anyio
-
-
-@pytest.fixture
-def anyio_backend():
-    return "asyncio"
-
-
-@pytest.fixture
-def run(tmp_path: Path) -> Run:
-    return build_run(tmp_path / "run")
-
-
-@pytest.fixture
-async def client(run: Run):
-    async with Client(build_server(run.root)) as session:
-        yield session
 
 
 REFUSALS = [

@@ -4,42 +4,22 @@ from __future__ import annotations
 
 import json
 import os
-from pathlib import Path
 
 import pytest
-from mcp import Client
 from server_fixtures import (
     CRASHING_REWARD,
     CURVE_POINTS,
     GOOD_REWARD,
-    Run,
-    build_run,
     error_text,
     resource_text,
     round_json,
     structured,
 )
 
-from arbo_mcp.server.app import TOOLS, build_server
+from arbo_mcp.server.app import TOOLS
 from arbo_mcp.workspace import WorkspaceRepo, write_round
 
 pytestmark = pytest.mark.anyio
-
-
-@pytest.fixture
-def anyio_backend():
-    return "asyncio"
-
-
-@pytest.fixture
-def run(tmp_path: Path) -> Run:
-    return build_run(tmp_path / "run")
-
-
-@pytest.fixture
-async def client(run: Run):
-    async with Client(build_server(run.root)) as session:
-        yield session
 
 
 async def test_the_server_offers_exactly_the_contracted_tools(client):

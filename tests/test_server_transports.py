@@ -15,22 +15,12 @@ import pytest
 from mcp import Client, StdioServerParameters
 from mcp.shared.exceptions import MCPDeprecationWarning
 from mcp.shared.subscriptions import ResourceUpdated
-from server_fixtures import GOOD_REWARD, Run, build_run, resource_text, round_json, structured, wait_for_port
+from server_fixtures import GOOD_REWARD, Run, resource_text, round_json, structured, wait_for_port
 
 from arbo_mcp.server.app import ROUND_URI, TOOLS
 
 pytestmark = pytest.mark.anyio
 SERVER = [sys.executable, "-m", "arbo_mcp.server.cli"]
-
-
-@pytest.fixture
-def anyio_backend():
-    return "asyncio"
-
-
-@pytest.fixture
-def run(tmp_path: Path) -> Run:
-    return build_run(tmp_path / "run")
 
 
 def stdio(run: Run) -> StdioServerParameters:
