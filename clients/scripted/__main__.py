@@ -1,0 +1,83 @@
+"""`python -m clients.scripted --run RUN [--seed N] [--seed-program FILE] [--server-command CMD]`."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+import anyio
+from mcp import Client, StdioServerParameters
+
+from clients.scripted.errors import ProposerError
+from clients.scripted.round import Options, propose_round
+from clients.scripted.seed import SeedProgram
+
+PROG = "clients.scripted"
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=f"python -m {PROG}",
+        description="The offline proposer: one round of classical search over the reference reward, over MCP.",
+    )
+    parser.add_argument("--run", required=True, type=Path, help="the run directory, runs/<run-id>/")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="the run's seed (with the round, fixes the search)"
+    )
+    parser.add_argument(
+        "--seed-program",
+        type=Path,
+        help="the task's reference reward, for when the workspace does not show it",
+    )
+    parser.add_argument(
+        "--server-command",
+        help="the stdio MCP server to spawn, as one shell-quoted string; '{run}' is replaced by the run "
+        "directory, else '--run RUN' is appended (default: this Python -m arbo_mcp.server.cli)",
+    )
+    return parser
+
+
+def server_parameters(run: Path, command: str | None) -> StdioServerParameters:
+    """How to start the run's stdio MCP server."""
+    words = shlex.split(command) if command else [sys.executable, "-m", "arbo_mcp.server.cli"]
+    if any("{run}" in word for word in words):
+        words = [word.replace("{run}", str(run)) for word in words]
+    else:
+        words += ["--run", str(run)]
+    return StdioServerParameters(command=words[0], args=words[1:])
+
+
+async def _main(run: Path, command: str | None, options: Options) -> int:
+    try:
+        async with Client(server_parameters(run, command)) as client:
+            outcome = await propose_round(client, options)
+    except ProposerError as error:
+        print(f"{PROG}: {error}", file=sys.stderr)
+        return 2
+    except Exception as error:  # the server did not start or the session broke
+        print(f"{PROG}: could not work with the MCP server of {run}: {error!r}", file=sys.stderr)
+        return 2
+    files = ", ".join(outcome.files)
+    print(
+        f"round {outcome.round} ({outcome.mode}): committed {outcome.commit[:12]} on {outcome.branch}: {files}"
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = make_parser().parse_args(argv)
+    seed_program = None
+    if args.seed_program is not None:
+        try:
+            code = args.seed_program.read_text(encoding="utf-8")
+        except OSError as error:
+            print(f"{PROG}: cannot read --seed-program: {error}", file=sys.stderr)
+            return 2
+        seed_program = SeedProgram(code, f"the host's seed program {args.seed_program.name}")
+    return anyio.run(_main, args.run.resolve(), args.server_command, Options(args.seed, seed_program))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
