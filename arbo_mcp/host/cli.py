@@ -18,6 +18,7 @@ from rich.progress import (
 from rich.table import Table
 
 import tasks
+from arbo_mcp.host.run_cli import run
 
 err = Console(stderr=True)
 
@@ -25,6 +26,9 @@ err = Console(stderr=True)
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 def main() -> None:
     """arbo: discover RL reward functions with an agent as the optimiser."""
+
+
+main.add_command(run)
 
 
 def _task(task_id: str) -> tasks.Task:

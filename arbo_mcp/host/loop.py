@@ -1,0 +1,393 @@
+"""The trusted round loop of `arbo run`: schedule, proposer, commit check, oracle, acceptance, journal.
+
+Each round walks the same states, each journalled before the host acts on it, so `resume` after a crash
+at any point picks the round up where it stopped: an agent that already committed is not relaunched,
+a validated commit is not re-read, a journalled evaluation is not retrained (and the result cache makes
+a retrain of a candidate finished before the crash free), an appended line is not appended again.
+The observation log alone holds the budget counts and the acceptance record.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import tasks
+from arbo_mcp.host import journal as j
+from arbo_mcp.host.agent import agent_argv, kill_group, run_agent
+from arbo_mcp.host.commit_check import CommitCheck, check_round_commit
+from arbo_mcp.host.journal import Journal
+from arbo_mcp.host.runconfig import RunConfig, read_run_toml, write_run_toml
+from arbo_mcp.host.schedule import next_mode
+from arbo_mcp.workspace import (
+    CandidateRecord,
+    ChainBrokenError,
+    HostEvent,
+    Incumbent,
+    Mode,
+    Observation,
+    ObservationLog,
+    Raw,
+    RoundState,
+    RunLayout,
+    WorkspaceRepo,
+    init_workspace,
+    write_round,
+)
+from arbo_mcp.workspace.prompts import render_round_prompt, render_task_prompt, steering_prompt
+
+
+class LoopProgress:
+    """What the loop reports while it runs; the CLI draws progress bars from it. Does nothing here."""
+
+    def round_started(self, round: int, mode: Mode) -> None: ...
+
+    def candidates_started(self, files: list[str], timesteps: int) -> None: ...
+
+    def candidate_progress(self, file: str, done: int, total: int) -> None: ...
+
+    def round_done(self, observation: Observation) -> None: ...
+
+
+def create_run(runs_dir: Path, config: RunConfig) -> RunLayout:
+    """Make `runs_dir/<run_id>/`: frozen run.toml, the workspace's bootstrap commit, private host/."""
+    layout = RunLayout(Path(runs_dir) / config.run_id)
+    task = tasks.make(config.task)
+    task.spec.profile(config.profile)
+    layout.root.mkdir(parents=True, exist_ok=False)
+    for folder in (layout.host, layout.cache, layout.policies, layout.logs):
+        folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(layout.host, 0o700)
+    write_run_toml(layout.run_toml, config)
+    spec = task.spec
+    task_md = render_task_prompt(
+        task_id=spec.id,
+        task_description=spec.description,
+        reward_contract=spec.reward_contract,
+        acceptance_key=spec.metric.key,
+        metric_kind=spec.metric.kind,
+        metric_range=spec.metric.range,
+        aggregation=spec.metric.aggregation,
+        n_max=config.n_max,
+        max_samples=config.budget,
+        max_attempts=config.max_attempts,
+        higher_is_better=spec.metric.higher_is_better,
+    )
+    init_workspace(layout, tasks.env_file(task).read_text(), task_md)
+    ObservationLog(layout.observations).mirror_to(layout.mirror)
+    return layout
+
+
+class Host:
+    """One run's trusted side. `run()` plays rounds until the samples or the attempts are spent."""
+
+    def __init__(self, root: Path, progress: LoopProgress | None = None):
+        self.layout = RunLayout(Path(root).resolve())
+        self.config = read_run_toml(self.layout.run_toml)
+        self.task = tasks.make(self.config.task)
+        self.progress = progress or LoopProgress()
+        self.journal = Journal(self.layout.journal)
+        self.log = ObservationLog(self.layout.observations)
+        self.observations = self.log.read()
+        with WorkspaceRepo(self.layout) as repo:
+            self.bootstrap_sha = repo.bootstrap_sha
+
+    # The run's state, all of it derived from the observation log.
+
+    @property
+    def samples_used(self) -> int:
+        return self.observations[-1].samples_used if self.observations else 0
+
+    @property
+    def attempts_used(self) -> int:
+        return self.observations[-1].attempts_used if self.observations else 0
+
+    @property
+    def finished(self) -> bool:
+        return self.samples_used >= self.config.budget or self.attempts_used >= self.config.max_attempts
+
+    @property
+    def incumbent(self) -> Incumbent | None:
+        return incumbent_of(self.observations)
+
+    def run(self) -> list[Observation]:
+        """Recover from any crash, play rounds until the budget is spent, publish the final state."""
+        self._recover()
+        while not self.finished:
+            self._play(len(self.observations) + 1)
+        last = self.observations[-1]
+        write_round(
+            self.layout,
+            self._round_state(last.round, last.mode, "done", deadline=None).model_copy(
+                update={"samples_used": self.samples_used, "attempts_used": self.attempts_used}
+            ),
+        )
+        return self.observations
+
+    def _recover(self) -> None:
+        appended = [e for e in self.journal.entries if e["event"] == j.OBSERVATION_APPENDED]
+        journalled = appended[-1]["round"] if appended else 0
+        rounds = len(self.observations)
+        if rounds < journalled:
+            raise ChainBrokenError(
+                f"{self.log.path} holds {rounds} rounds but the journal recorded {journalled}: lines were removed"
+            )
+        self.log.verify(expected_head=appended[-1]["head"] if rounds == journalled and appended else None)
+        if rounds == journalled + 1:
+            # The host died after the append and before journalling it.
+            self.journal.append(j.OBSERVATION_APPENDED, rounds, head=self.log.head)
+        elif rounds > journalled + 1:
+            raise ChainBrokenError(f"{self.log.path} holds rounds the journal never recorded")
+        if self._mirror_is_stale_prefix():
+            self.log.mirror_to(self.layout.mirror)  # a crash between the append and the mirror
+        started = self.journal.last(j.AGENT_STARTED, rounds + 1)
+        if started is not None and self.journal.last(j.AGENT_DONE, rounds + 1) is None:
+            kill_group(started["pgid"])  # an agent orphaned by the crash must not commit any more
+
+    def _play(self, n: int) -> None:
+        self._check_mirror(n)
+        opened = self.journal.last(j.ROUND_OPENED, n)
+        if opened is None:
+            mode = next_mode(
+                n,
+                [o.decision == "accepted" for o in self.observations],
+                [o.mode for o in self.observations],
+                self.incumbent is not None,
+                n0=self.config.schedule.n0,
+                mu=self.config.schedule.mu,
+                nu=self.config.schedule.nu,
+            )
+            with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
+                opened = self.journal.append(j.ROUND_OPENED, n, mode=mode, base_heads=repo.branch_heads())
+        mode: Mode = opened["mode"]
+        self.progress.round_started(n, mode)
+        validated = self.journal.last(j.COMMIT_VALIDATED, n)
+        if validated is None:
+            if self.journal.last(j.AGENT_DONE, n) is None:
+                self._propose(n, mode, opened["base_heads"])
+            write_round(self.layout, self._round_state(n, mode, "evaluating", deadline=None))
+            self._check_mirror(n)
+            with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
+                check = check_round_commit(
+                    repo,
+                    base_heads=opened["base_heads"],
+                    candidate_dir=RunLayout.iteration_name(n),
+                    mode=mode,
+                    n_max=self.config.n_max,
+                    samples_left=self.config.budget - self.samples_used,
+                )
+            validated = self.journal.append(
+                j.COMMIT_VALIDATED,
+                n,
+                commit=check.commit,
+                branch=check.branch,
+                parent=check.parent,
+                files=check.files,
+                events=[e.model_dump() for e in check.events],
+            )
+        check = CommitCheck(
+            commit=validated["commit"],
+            branch=validated["branch"],
+            parent=validated["parent"],
+            files=validated["files"],
+            events=[HostEvent.model_validate(e) for e in validated["events"]],
+        )
+        evaluated = self.journal.last(j.EVALUATION_DONE, n)
+        if evaluated is None:
+            records = self._evaluate(check)
+            evaluated = self.journal.append(
+                j.EVALUATION_DONE, n, results=[json.loads(r.model_dump_json()) for r in records]
+            )
+        records = [CandidateRecord.model_validate_json(json.dumps(r)) for r in evaluated["results"]]
+        observation = self._observation(n, mode, check, records)
+        previous = self.log.head
+        head = self.log.append(observation)
+        self.journal.append(j.OBSERVATION_APPENDED, n, head=head)
+        self.log.mirror_to(self.layout.mirror)
+        self.observations.append(observation.model_copy(update={"prev_sha256": previous}))
+        self.progress.round_done(self.observations[-1])
+
+    def _propose(self, n: int, mode: Mode, base_heads: dict[str, str]) -> None:
+        with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
+            committed_before_crash = bool(repo.commits_since(sorted(set(base_heads.values()))))
+        if committed_before_crash:
+            self.journal.append(j.AGENT_DONE, n, returncode=None, timed_out=False, resumed=True)
+            return
+        timeout = self.config.round_timeout
+        deadline = datetime.now(UTC) + timedelta(seconds=timeout)
+        state = self._round_state(n, mode, "proposing", deadline=deadline)
+        write_round(self.layout, state)
+        prompt = render_round_prompt(
+            task_prompt=self.layout.task_md.read_text(),
+            mode=mode,
+            bootstrap_sha=self.bootstrap_sha,
+            round_number=n,
+            candidate_dir=state.candidate_dir,
+            acceptance_key=self.task.spec.metric.key,
+            n_max=self.config.n_max,
+            samples_used=state.samples_used,
+            max_samples=self.config.budget,
+            attempts_used=state.attempts_used,
+            max_attempts=self.config.max_attempts,
+            incumbent=state.incumbent,
+            deadline=deadline.isoformat(timespec="seconds"),
+        )
+        prompt_file = self.layout.logs / f"round_{n:03d}.prompt.md"
+        prompt_file.write_text(prompt)
+        env = {
+            **os.environ,
+            "ARBO_RUN": str(self.layout.root),
+            "ARBO_WORKSPACE": str(self.layout.workspace),
+            "ARBO_ROUND": str(n),
+        }
+        outcome = run_agent(
+            agent_argv(
+                self.config.agent, self.layout.root, self.config.seed, tasks.reference_reward_file(self.task)
+            ),
+            cwd=self.layout.workspace,
+            prompt_file=prompt_file,
+            log_file=self.layout.logs / f"round_{n:03d}.log",
+            timeout=timeout,
+            env=env,
+            on_start=lambda pid: self.journal.append(j.AGENT_STARTED, n, pgid=pid),
+        )
+        if outcome.timed_out:
+            self._event(
+                n,
+                HostEvent(
+                    kind="agent_timeout",
+                    message=f"The agent was stopped at the round timeout of {timeout:g} s.",
+                ),
+            )
+        elif outcome.returncode != 0:
+            self._event(
+                n,
+                HostEvent(kind="agent_error", message=f"The agent exited with status {outcome.returncode}."),
+            )
+        self.journal.append(
+            j.AGENT_DONE, n, returncode=outcome.returncode, timed_out=outcome.timed_out, resumed=False
+        )
+
+    def _evaluate(self, check: CommitCheck) -> list[CandidateRecord]:
+        if not check.files:
+            return []
+        import oracle  # the trusted side alone pays for torch and SB3
+
+        with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
+            batch = [(path, repo.read_file_at(check.commit, path)) for path in check.files]
+        profile = self.task.spec.profile(self.config.profile)
+        self.progress.candidates_started(check.files, profile.timesteps)
+        results = oracle.evaluate_batch(
+            self.config.task,
+            batch,
+            seed=self.config.seed,
+            profile=self.config.profile,
+            cache=oracle.ResultCache(self.layout.cache),
+            progress=self.progress.candidate_progress,
+        )
+        return self._undo_resume_duplicates([CandidateRecord.model_validate(r.model_dump()) for r in results])
+
+    def _undo_resume_duplicates(self, records: list[CandidateRecord]) -> list[CandidateRecord]:
+        # A cache hit on code no earlier round scored was trained by this very round before a crash:
+        # it is this round's own result, not a repeat.
+        seen = {c.code_sha for o in self.observations for c in o.raw.candidates}
+        fixed = []
+        for record in records:
+            if record.duplicate and record.code_sha not in seen:
+                record = record.model_copy(update={"duplicate": False})
+            seen.add(record.code_sha)
+            fixed.append(record)
+        return fixed
+
+    def _observation(
+        self, n: int, mode: Mode, check: CommitCheck, records: list[CandidateRecord]
+    ) -> Observation:
+        events = [
+            HostEvent.model_validate(e["host_event"])
+            for e in self.journal.for_round(n)
+            if e["event"] == j.HOST_EVENT
+        ] + check.events
+        attempts = self.attempts_used + 1
+        samples = self.samples_used + len(records)
+        if check.commit is None:
+            return Observation(
+                round=n,
+                mode=mode,
+                decision="no_commit",
+                reward=None,
+                samples_used=samples,
+                attempts_used=attempts,
+                events=events,
+            )
+        scores = [r.score for r in records if r.ok]
+        reward = max(scores) if scores else None
+        incumbent = self.incumbent
+        accepted = reward is not None and (incumbent is None or reward > incumbent.score)
+        return Observation(
+            round=n,
+            mode=mode,
+            decision="accepted" if accepted else "rejected",
+            reward=reward,
+            commit=check.commit,
+            branch=check.branch,
+            parent=check.parent,
+            samples_used=samples,
+            attempts_used=attempts,
+            raw=Raw(candidates=records),
+            events=events,
+        )
+
+    def _check_mirror(self, n: int) -> None:
+        if self.log.restore_mirror(self.layout.mirror):
+            self._event(
+                n,
+                HostEvent(
+                    kind="mirror_restored",
+                    message="The workspace copy of the observations did not match the host's log and was restored.",
+                    file=str(self.layout.mirror.relative_to(self.layout.workspace)),
+                ),
+            )
+
+    def _mirror_is_stale_prefix(self) -> bool:
+        mirror = self.layout.mirror
+        if mirror.is_symlink() or not mirror.is_file() or self.log.check_mirror(mirror):
+            return False
+        copy = mirror.read_bytes()
+        whole = self.log.path.read_bytes() if self.log.path.exists() else b""
+        return len(copy) < len(whole) and whole.startswith(copy) and (not copy or copy.endswith(b"\n"))
+
+    def _event(self, n: int, event: HostEvent) -> None:
+        self.journal.append(j.HOST_EVENT, n, host_event=event.model_dump())
+
+    def _round_state(self, n: int, mode: Mode, state: str, deadline: datetime | None) -> RoundState:
+        return RoundState(
+            round=n,
+            mode=mode,
+            steering_prompt=steering_prompt(mode, bootstrap_sha=self.bootstrap_sha),
+            state=state,
+            candidate_dir=RunLayout.iteration_name(n),
+            n_max=self.config.n_max,
+            samples_used=self.samples_used,
+            samples_max=self.config.budget,
+            attempts_used=self.attempts_used,
+            attempts_max=self.config.max_attempts,
+            bootstrap_sha=self.bootstrap_sha,
+            incumbent=self.incumbent,
+            deadline=deadline,
+        )
+
+
+def incumbent_of(observations: list[Observation]) -> Incumbent | None:
+    """The best candidate of the latest accepted round (the acceptance rule makes it the best so far)."""
+    incumbent = None
+    for observation in observations:
+        if observation.decision == "accepted":
+            best = max((c for c in observation.raw.candidates if c.ok), key=lambda c: c.score)
+            incumbent = Incumbent(file=best.file, score=best.score, commit=observation.commit)
+    return incumbent
+
+
+def new_host(runs_dir: Path, config: RunConfig, progress: LoopProgress | None = None) -> Host:
+    return Host(create_run(runs_dir, config).root, progress)

@@ -1,0 +1,192 @@
+"""`arbo run`: a whole search, or the rest of one after a crash (`--resume`)."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+
+import click
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+import tasks
+from arbo_mcp.host.loop import Host, LoopProgress, create_run
+from arbo_mcp.host.runconfig import SCRIPTED, RunConfig, new_run_id
+from arbo_mcp.host.schedule import ScheduleConfig
+from arbo_mcp.workspace import Incumbent, Mode, Observation
+
+_DEFAULTS = ScheduleConfig()
+
+
+class _Bars(LoopProgress):
+    """A bar for the rounds and one per candidate in training."""
+
+    def __init__(self, bar: Progress, attempts_max: int, attempts_used: int):
+        self.bar = bar
+        self.rounds = bar.add_task("rounds", total=attempts_max, completed=attempts_used)
+        self.candidates: dict[str, TaskID] = {}
+
+    def round_started(self, round: int, mode: Mode) -> None:
+        self.bar.update(self.rounds, description=f"round {round} ({mode})")
+
+    def candidates_started(self, files: list[str], timesteps: int) -> None:
+        for task_id in self.candidates.values():
+            self.bar.remove_task(task_id)
+        self.candidates = {f: self.bar.add_task(f"  {f}", total=timesteps) for f in files}
+
+    def candidate_progress(self, file: str, done: int, total: int) -> None:
+        if file in self.candidates:
+            self.bar.update(self.candidates[file], completed=done, total=total)
+
+    def round_done(self, observation: Observation) -> None:
+        self.bar.update(self.rounds, completed=observation.attempts_used)
+        for task_id in self.candidates.values():
+            self.bar.remove_task(task_id)
+        self.candidates = {}
+
+
+@click.command("run")
+@click.option("--task", "task_id", help="Registered task id (see `arbo tasks`).")
+@click.option("--budget", type=click.IntRange(min=1), help="Samples: trained candidates over the search.")
+@click.option(
+    "--max-attempts", type=click.IntRange(min=1), help="Rounds over the search [default: 2 x budget]."
+)
+@click.option(
+    "--n-max", type=click.IntRange(min=1), default=4, show_default=True, help="Candidates per round."
+)
+@click.option(
+    "--n0",
+    type=click.IntRange(min=1),
+    default=_DEFAULTS.n0,
+    show_default=True,
+    help="Opening explore rounds.",
+)
+@click.option(
+    "--mu",
+    type=click.IntRange(min=1),
+    default=_DEFAULTS.mu,
+    show_default=True,
+    help="Rejected exploits before a burst.",
+)
+@click.option(
+    "--nu", type=click.IntRange(min=1), default=_DEFAULTS.nu, show_default=True, help="Longest explore burst."
+)
+@click.option("--seed", default=0, show_default=True, help="Training seed of every candidate.")
+@click.option("--profile", default="standard", show_default=True, help="Budget profile of the task.")
+@click.option(
+    "--agent",
+    default=SCRIPTED,
+    show_default=True,
+    help="'scripted' (offline proposer) or 'command:<shell command>' (round prompt on stdin).",
+)
+@click.option(
+    "--runs-dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs"),
+    show_default=True,
+    help="Folder that holds the run directories.",
+)
+@click.option("--run-id", help="Name of the run directory [default: <task>-<UTC time>-s<seed>].")
+@click.option(
+    "--round-timeout",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1800.0,
+    show_default=True,
+    help="Seconds per agent run; past it the agent's process group is killed.",
+)
+@click.option(
+    "--resume",
+    "resume",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Continue the run in this directory (or with this id under --runs-dir); other options are ignored.",
+)
+def run(
+    task_id: str | None,
+    budget: int | None,
+    max_attempts: int | None,
+    n_max: int,
+    n0: int,
+    mu: int,
+    nu: int,
+    seed: int,
+    profile: str,
+    agent: str,
+    runs_dir: Path,
+    run_id: str | None,
+    round_timeout: float,
+    resume: Path | None,
+) -> None:
+    """Search for a reward: rounds of proposal, training and acceptance until the budget is spent."""
+    if resume is not None:
+        root = resume if (resume / "run.toml").exists() else runs_dir / resume
+        if not (root / "run.toml").exists():
+            raise click.BadParameter(f"{resume} is not a run directory (no run.toml)", param_hint="--resume")
+    else:
+        if task_id is None or budget is None:
+            raise click.UsageError("a new run needs --task and --budget (or --resume RUN)")
+        try:
+            tasks.make(task_id).spec.profile(profile)
+        except (tasks.UnknownTaskError, KeyError) as exc:
+            raise click.BadParameter(str(exc)) from None
+        try:
+            config = RunConfig(
+                run_id=run_id or new_run_id(task_id, seed),
+                task=task_id,
+                profile=profile,
+                seed=seed,
+                budget=budget,
+                max_attempts=max_attempts or 2 * budget,
+                n_max=n_max,
+                schedule=ScheduleConfig(n0=n0, mu=mu, nu=nu),
+                agent=agent,
+                round_timeout=round_timeout,
+                created=datetime.now(UTC).isoformat(timespec="seconds"),
+            )
+        except ValueError as exc:
+            raise click.BadParameter(str(exc)) from None
+        if (runs_dir / config.run_id).exists():
+            raise click.BadParameter(
+                f"{runs_dir / config.run_id} exists: use --resume", param_hint="--run-id"
+            )
+        root = create_run(runs_dir, config).root
+    err = Console(stderr=True)
+    host = Host(root)
+    err.print(f"run [bold]{root}[/]")
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=err, transient=True) as bar:
+        host.progress = _Bars(bar, host.config.max_attempts, host.attempts_used)
+        observations = host.run()
+    out = Console()
+    if not out.is_terminal:
+        out = Console(width=160)
+    out.print(summary_table(observations, host.task.spec.metric.key))
+    out.print(incumbent_line(host.incumbent, host.samples_used, host.attempts_used, host.config))
+
+
+def summary_table(observations: list[Observation], key: str) -> Table:
+    table = Table("round", "mode", "decision", key, "samples", "attempts", "branch", "commit", "events")
+    for o in observations:
+        table.add_row(
+            str(o.round),
+            o.mode,
+            o.decision,
+            "-" if o.reward is None else f"{o.reward:.4f}",
+            str(o.samples_used),
+            str(o.attempts_used),
+            o.branch or "-",
+            (o.commit or "-")[:10],
+            ", ".join(e.kind for e in o.events) or "-",
+        )
+    return table
+
+
+def incumbent_line(incumbent: Incumbent | None, samples: int, attempts: int, config: RunConfig) -> str:
+    spent = f"{samples}/{config.budget} samples, {attempts}/{config.max_attempts} attempts"
+    if incumbent is None:
+        return f"no incumbent ({spent})"
+    return f"incumbent: {incumbent.file} score {incumbent.score:.4f} at {incumbent.commit[:12]} ({spent})"
+
+
+if __name__ == "__main__":
+    run()

@@ -1,0 +1,88 @@
+"""The frozen configuration of one search, written once as `run.toml` and read back on resume."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from arbo_mcp.host.schedule import ScheduleConfig
+from arbo_mcp.workspace._atomic import write_atomic
+
+SCRIPTED = "scripted"
+COMMAND_PREFIX = "command:"
+
+
+class RunConfig(BaseModel):
+    """Everything that fixes a search: task, budget, schedule, seed and the proposer."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+
+    run_id: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+    """Name of the run directory under the runs folder."""
+    task: str
+    """Registered task id."""
+    profile: str = "standard"
+    """Budget profile of every candidate's training."""
+    seed: int = 0
+    """Training seed of every candidate (and the scripted proposer's seed)."""
+    budget: int = Field(ge=1)
+    """Samples: trained candidates over the whole search, failures and repeats included."""
+    max_attempts: int = Field(ge=1)
+    """Rounds over the whole search, rounds without a commit included."""
+    n_max: int = Field(ge=1)
+    """Most candidate files one round may hold."""
+    schedule: ScheduleConfig = ScheduleConfig()
+    """The schedule's constants n0, mu, nu."""
+    agent: str = SCRIPTED
+    """`scripted` (the offline proposer) or `command:<shell command>` (the round prompt on stdin)."""
+    round_timeout: float = Field(1800.0, gt=0)
+    """Seconds the host waits for one agent run before it kills the agent's process group."""
+    created: str = ""
+    """When the run was created (UTC, ISO 8601)."""
+
+    @field_validator("agent")
+    @classmethod
+    def _known_agent(cls, agent: str) -> str:
+        if agent != SCRIPTED and not (
+            agent.startswith(COMMAND_PREFIX) and agent[len(COMMAND_PREFIX) :].strip()
+        ):
+            raise ValueError(f"agent {agent!r}: use 'scripted' or 'command:<shell command>'")
+        return agent
+
+
+def new_run_id(task: str, seed: int, now: datetime | None = None) -> str:
+    """`<task>-<UTC time>-s<seed>`, e.g. `reacher-20261213-213000-s0`."""
+    stamp = (now or datetime.now(UTC)).strftime("%Y%m%d-%H%M%S")
+    return f"{re.sub(r'[^A-Za-z0-9._-]', '-', task)}-{stamp}-s{seed}"
+
+
+def write_run_toml(path: Path, config: RunConfig) -> None:
+    """Write `config` as TOML, read-only: the run's frozen configuration."""
+    data = config.model_dump()
+    schedule = data.pop("schedule")
+    lines = ["# Frozen configuration of this search; `arbo run --resume` reads it back.", ""]
+    lines += [f"{key} = {_toml_value(value)}" for key, value in data.items()]
+    lines += ["", "[schedule]"]
+    lines += [f"{key} = {_toml_value(value)}" for key, value in schedule.items()]
+    write_atomic(path, ("\n".join(lines) + "\n").encode(), mode=0o444)
+
+
+def read_run_toml(path: Path) -> RunConfig:
+    with open(path, "rb") as f:
+        return RunConfig.model_validate(tomllib.load(f))
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, str):
+        escaped = value.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n").replace("\t", "\\t")
+        return f'"{escaped}"'
+    raise TypeError(f"run.toml holds no {type(value).__name__} values")

@@ -1,0 +1,316 @@
+"""`arbo run` as a user runs it: a real subprocess, real git, the real oracle on Reacher's quick profile."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from arbo_mcp.host.cli import main as arbo_main
+from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
+from tests.conftest import ROOT, processes_with
+
+pytestmark = pytest.mark.mujoco
+
+# Until `arbo run` is registered in the CLI group, drive the command's own module.
+ARBO_RUN = (
+    [sys.executable, "-m", "arbo_mcp.host.cli", "run"]
+    if "run" in arbo_main.commands
+    else [sys.executable, "-m", "arbo_mcp.host.run_cli"]
+)
+REFERENCE = ROOT / "tasks" / "reacher" / "reference_reward.py"
+GIT_AGENT = f"command:{sys.executable} {ROOT / 'tests' / 'host_agent.py'} {REFERENCE}"
+SEARCH = ["--task", "reacher", "--profile", "quick", "--budget", "3", "--n-max", "2", "--max-attempts", "3"]
+_TIMINGS = {"seconds", "train_seconds", "score_seconds"}
+
+
+def arbo_run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    return subprocess.run([*ARBO_RUN, *args], capture_output=True, text=True, timeout=timeout, cwd=ROOT)
+
+
+def observations(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "host" / "observations.jsonl").read_text().splitlines()]
+
+
+def journal(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "host" / "journal.jsonl").read_text().splitlines()]
+
+
+def comparable(lines: list[dict]) -> list[dict]:
+    """Observation lines without what differs between two runs of one seed: times and commit hashes."""
+
+    def strip(value):
+        if isinstance(value, dict):
+            return {
+                k: strip(v)
+                for k, v in value.items()
+                if k not in _TIMINGS | {"commit", "parent", "prev_sha256"}
+            }
+        if isinstance(value, list):
+            return [strip(v) for v in value]
+        if isinstance(value, str):
+            return re.sub(r"\s*\d+ steps/s", " steps/s", value)
+        return value
+
+    return strip(lines)
+
+
+def assert_records_agree(run: Path) -> None:
+    """Observations, the workspace lineage, the mirror and the published incumbent tell one story."""
+    layout = RunLayout(run)
+    log = ObservationLog(layout.observations)
+    log.verify()
+    assert log.check_mirror(layout.mirror)
+    lines = log.read()
+    assert [o.round for o in lines] == list(range(1, len(lines) + 1))
+    assert [o.attempts_used for o in lines] == list(range(1, len(lines) + 1))
+    with WorkspaceRepo(layout) as repo:
+        commits = {c.sha: c for c in repo.lineage().commits}
+        heads = repo.branch_heads()
+        for o in lines:
+            if o.commit is None:
+                continue
+            assert commits[o.commit].parents[0] == o.parent
+            assert o.branch in heads
+            assert o.commit in {c.sha for c in repo.commits_since([repo.bootstrap_sha], [heads[o.branch]])}
+            for candidate in o.raw.candidates:
+                assert repo.read_file_at(o.commit, candidate.file)
+    best = None
+    for o in lines:
+        if o.decision == "accepted":
+            assert best is None or o.reward > best[0]
+            top = max((c for c in o.raw.candidates if c.ok), key=lambda c: c.score)
+            best = (o.reward, top.file, o.commit)
+        elif o.decision == "rejected" and best is not None:
+            assert o.reward is None or o.reward <= best[0]
+    final = read_round(layout)
+    assert final.state == "done"
+    assert final.samples_used == lines[-1].samples_used
+    if best is None:
+        assert final.incumbent is None
+    else:
+        assert (final.incumbent.score, final.incumbent.file, final.incumbent.commit) == best
+
+
+@pytest.fixture(scope="module")
+def git_agent_run(tmp_path_factory) -> Path:
+    """An uninterrupted search whose proposer commits 3 files a round with git itself."""
+    runs = tmp_path_factory.mktemp("runs")
+    done = arbo_run(*SEARCH, "--agent", f"{GIT_AGENT} 3", "--runs-dir", str(runs), "--run-id", "whole")
+    assert done.returncode == 0, done.stderr
+    return runs / "whole"
+
+
+def test_a_search_spends_its_budget_and_its_records_agree(git_agent_run: Path):
+    lines = observations(git_agent_run)
+    assert [o["samples_used"] for o in lines] == [2, 3]
+    assert [o["mode"] for o in lines] == ["explore", "explore"]
+    assert lines[0]["decision"] == "accepted"
+    assert [c["file"] for c in lines[0]["raw"]["candidates"]] == [
+        "iteration_001/reward1.py",
+        "iteration_001/reward2.py",
+    ]
+    assert [(e["kind"], e["file"]) for e in lines[0]["events"]] == [
+        ("dropped_beyond_n_max", "iteration_001/reward3.py")
+    ]
+    assert [c["file"] for c in lines[1]["raw"]["candidates"]] == ["iteration_002/reward1.py"]
+    assert [(e["kind"], e["file"]) for e in lines[1]["events"]] == [
+        ("dropped_beyond_budget", "iteration_002/reward2.py"),
+        ("dropped_beyond_n_max", "iteration_002/reward3.py"),
+    ]
+    assert_records_agree(git_agent_run)
+    assert (git_agent_run / "host" / "logs" / "round_001.log").exists()
+    assert oct((git_agent_run / "host").stat().st_mode & 0o777) == "0o700"
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("clients.scripted") is None, reason="clients.scripted not there yet"
+)
+def test_the_scripted_proposer_runs_a_search_to_completion(tmp_path: Path):
+    done = arbo_run(
+        "--task", "reacher", "--agent", "scripted", "--profile", "quick", "--budget", "3", "--n-max", "2",
+        "--runs-dir", str(tmp_path), "--run-id", "scripted",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = observations(tmp_path / "scripted")
+    assert lines[-1]["samples_used"] == 3 or lines[-1]["attempts_used"] == 6
+    assert any(o["decision"] == "accepted" for o in lines)
+    assert_records_agree(tmp_path / "scripted")
+    assert "incumbent: iteration_" in done.stdout
+
+
+def test_rounds_without_a_commit_cost_attempts_and_no_samples(tmp_path: Path):
+    done = arbo_run(
+        *SEARCH[:-2],
+        "--max-attempts",
+        "2",
+        "--agent",
+        "command:true",
+        "--runs-dir",
+        str(tmp_path),
+        "--run-id",
+        "idle",
+    )
+    assert done.returncode == 0, done.stderr
+    lines = observations(tmp_path / "idle")
+    assert [(o["decision"], o["samples_used"], o["attempts_used"]) for o in lines] == [
+        ("no_commit", 0, 1),
+        ("no_commit", 0, 2),
+    ]
+    assert all(o["commit"] is None and o["raw"]["candidates"] == [] for o in lines)
+    assert "no incumbent" in done.stdout
+    assert_records_agree(tmp_path / "idle")
+
+
+def test_a_hanging_agent_is_killed_at_the_round_timeout(tmp_path: Path):
+    started = time.monotonic()
+    done = arbo_run(
+        *SEARCH[:-2], "--max-attempts", "1", "--round-timeout", "2", "--agent", "command:sleep 307; sleep 1",
+        "--runs-dir", str(tmp_path), "--run-id", "hang",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert time.monotonic() - started < 60
+    (line,) = observations(tmp_path / "hang")
+    assert line["decision"] == "no_commit"
+    assert [e["kind"] for e in line["events"]] == ["agent_timeout"]
+    assert processes_with("sleep 307") == []
+    assert "killed after 2 s" in (tmp_path / "hang" / "host" / "logs" / "round_001.log").read_text()
+
+
+def test_an_invalid_commit_scores_nothing_and_is_recorded(tmp_path: Path):
+    done = arbo_run(
+        *SEARCH[:-2],
+        "--max-attempts",
+        "1",
+        "--agent",
+        f"{GIT_AGENT} 1 extra",
+        "--runs-dir",
+        str(tmp_path),
+        "--run-id",
+        "bad",
+    )
+    assert done.returncode == 0, done.stderr
+    (line,) = observations(tmp_path / "bad")
+    assert (line["decision"], line["samples_used"], line["attempts_used"]) == ("no_commit", 0, 1)
+    assert [e["kind"] for e in line["events"]] == ["invalid_commit"]
+    assert "notes.txt" in line["events"][0]["message"]
+
+
+def test_a_tampered_mirror_is_restored_and_recorded(tmp_path: Path):
+    tamper = "command:rm -f .arbo_history/observations.jsonl; echo forged > .arbo_history/observations.jsonl"
+    done = arbo_run(
+        *SEARCH[:-2], "--max-attempts", "2", "--agent", tamper, "--runs-dir", str(tmp_path), "--run-id", "t"
+    )
+    assert done.returncode == 0, done.stderr
+    lines = observations(tmp_path / "t")
+    assert [[e["kind"] for e in o["events"]] for o in lines] == [["mirror_restored"], ["mirror_restored"]]
+    assert_records_agree(tmp_path / "t")
+
+
+def test_resume_after_sigkill_during_training_equals_an_uninterrupted_run(
+    tmp_path: Path, git_agent_run: Path
+):
+    args = [*SEARCH, "--agent", f"{GIT_AGENT} 3", "--runs-dir", str(tmp_path), "--run-id", "crash"]
+    host = subprocess.Popen(
+        [*ARBO_RUN, *args],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    run = tmp_path / "crash"
+    deadline = time.monotonic() + 120
+    try:
+        while not (run / "host" / "journal.jsonl").exists() or not any(
+            e["event"] == "commit_validated" for e in journal(run)
+        ):
+            assert time.monotonic() < deadline
+            assert host.poll() is None
+            time.sleep(0.2)
+        while not processes_with("oracle.learner"):
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        time.sleep(4)  # not a wait for a condition: the kill should land in the middle of training
+        assert processes_with("oracle.learner")
+    finally:
+        os.killpg(host.pid, signal.SIGKILL)
+        host.wait()
+    assert not any(e["event"] == "evaluation_done" for e in journal(run))
+    done = arbo_run("--resume", str(run))
+    assert done.returncode == 0, done.stderr
+    assert comparable(observations(run)) == comparable(observations(git_agent_run))
+    events = [e["event"] for e in journal(run)]
+    assert events.count("evaluation_done") == events.count("observation_appended") == 2
+    assert_records_agree(run)
+
+
+def test_resume_after_a_kill_mid_append_retrains_nothing(tmp_path: Path, git_agent_run: Path):
+    # The state a SIGKILL inside the append leaves: the evaluation journalled, the line torn, the
+    # mirror one line behind.
+    run = tmp_path / "torn"
+    shutil.copytree(git_agent_run, run, symlinks=True)
+    (run / "host").chmod(0o700)
+    log = run / "host" / "observations.jsonl"
+    whole = log.read_bytes()
+    last = whole[:-1].rfind(b"\n") + 1
+    log.write_bytes(whole[: last + (len(whole) - last) // 2])
+    entries = (run / "host" / "journal.jsonl").read_text().splitlines()
+    assert json.loads(entries[-1])["event"] == "observation_appended"
+    (run / "host" / "journal.jsonl").write_text("\n".join(entries[:-1]) + "\n")
+    mirror = run / "workspace" / ".arbo_history" / "observations.jsonl"
+    mirror.unlink()
+    mirror.write_bytes(whole[:last])
+    mirror.chmod(0o444)
+    started = time.monotonic()
+    done = arbo_run("--resume", str(run))
+    assert done.returncode == 0, done.stderr
+    assert time.monotonic() - started < 20
+    assert log.read_bytes() == whole
+    assert_records_agree(run)
+
+
+def test_resume_after_sigkill_during_proposal_stops_the_orphaned_agent_and_reruns_the_round(tmp_path: Path):
+    args = [
+        *SEARCH[:-2],
+        "--max-attempts",
+        "1",
+        "--round-timeout",
+        "3",
+        "--agent",
+        "command:sleep $((300 + 9)); true",
+    ]
+    host = subprocess.Popen(
+        [*ARBO_RUN, *args, "--runs-dir", str(tmp_path), "--run-id", "p"],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    run = tmp_path / "p"
+    deadline = time.monotonic() + 60
+    try:
+        while not processes_with("sleep 309"):
+            assert time.monotonic() < deadline
+            assert host.poll() is None
+            time.sleep(0.1)
+    finally:
+        os.killpg(host.pid, signal.SIGKILL)  # the host's group only: the agent leads its own
+        host.wait()
+    orphan = processes_with("sleep 309")
+    assert orphan
+    done = arbo_run("--resume", str(run))
+    assert done.returncode == 0, done.stderr
+    assert processes_with("sleep 309") == []
+    (line,) = observations(run)
+    assert (line["decision"], line["attempts_used"]) == ("no_commit", 1)
+    assert [e["kind"] for e in line["events"]] == ["agent_timeout"]
+    assert [e["event"] for e in journal(run)].count("agent_started") == 2
