@@ -19,6 +19,7 @@ from rich.table import Table
 
 import tasks
 from arbo_mcp.host.run_cli import run
+from arbo_mcp.host.validate_cli import validate
 
 err = Console(stderr=True)
 
@@ -29,6 +30,7 @@ def main() -> None:
 
 
 main.add_command(run)
+main.add_command(validate)
 
 
 def _task(task_id: str) -> tasks.Task:
