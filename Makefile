@@ -25,4 +25,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 
 bench: $(STAMP)
+	$(BIN)/pip install --quiet -e ".[dev,bench]"
 	$(BIN)/python benchmarks/oracle_overhead.py
+	$(BIN)/python benchmarks/server_latency.py
+	$(BIN)/python benchmarks/cold_start.py
