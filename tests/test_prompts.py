@@ -271,3 +271,38 @@ def test_the_prompts_module_imports_only_the_standard_library():
 def test_the_rendered_texts_carry_no_template_syntax():
     for text in (round_prompt("explore"), round_prompt("exploit", incumbent=None)):
         assert not re.search(r"\{\{|\}\}|\{[a-z_]+\}", text)
+
+
+def test_a_published_round_renders_the_same_prompt_as_its_values():
+    from datetime import UTC, datetime
+
+    from arbo_mcp.workspace.prompts import render_published_round
+    from arbo_mcp.workspace.records import Incumbent as RecordIncumbent
+    from arbo_mcp.workspace.records import RoundState
+
+    deadline = datetime(2026, 3, 1, 12, 0, 0, 123456, tzinfo=UTC)
+    state = RoundState(
+        round=12,
+        mode="exploit",
+        steering_prompt=steering_prompt("exploit", bootstrap_sha=BOOTSTRAP),
+        state="proposing",
+        candidate_dir="iteration_012",
+        n_max=7,
+        samples_used=38,
+        samples_max=61,
+        attempts_used=11,
+        attempts_max=23,
+        bootstrap_sha=BOOTSTRAP,
+        incumbent=RecordIncumbent(file=INCUMBENT.file, score=INCUMBENT.score, commit=BOOTSTRAP),
+        deadline=deadline,
+    )
+    task_prompt = render_task_prompt(**TASK)
+    values = {**ROUND, "incumbent": Incumbent(file=INCUMBENT.file, score=INCUMBENT.score, commit=BOOTSTRAP)}
+    expected = render_round_prompt(
+        task_prompt=task_prompt,
+        mode="exploit",
+        bootstrap_sha=BOOTSTRAP,
+        **values,
+        deadline="2026-03-01T12:00:00+00:00",
+    )
+    assert render_published_round(state, task_prompt, "success_rate") == expected

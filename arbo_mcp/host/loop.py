@@ -36,7 +36,7 @@ from arbo_mcp.workspace import (
     init_workspace,
     write_round,
 )
-from arbo_mcp.workspace.prompts import render_round_prompt, render_task_prompt, steering_prompt
+from arbo_mcp.workspace.prompts import render_published_round, render_task_prompt, steering_prompt
 
 
 class LoopProgress:
@@ -219,21 +219,7 @@ class Host:
         deadline = datetime.now(UTC) + timedelta(seconds=timeout)
         state = self._round_state(n, mode, "proposing", deadline=deadline)
         write_round(self.layout, state)
-        prompt = render_round_prompt(
-            task_prompt=self.layout.task_md.read_text(),
-            mode=mode,
-            bootstrap_sha=self.bootstrap_sha,
-            round_number=n,
-            candidate_dir=state.candidate_dir,
-            acceptance_key=self.task.spec.metric.key,
-            n_max=self.config.n_max,
-            samples_used=state.samples_used,
-            max_samples=self.config.budget,
-            attempts_used=state.attempts_used,
-            max_attempts=self.config.max_attempts,
-            incumbent=state.incumbent,
-            deadline=deadline.isoformat(timespec="seconds"),
-        )
+        prompt = render_published_round(state, self.layout.task_md.read_text(), self.task.spec.metric.key)
         prompt_file = self.layout.logs / f"round_{n:03d}.prompt.md"
         prompt_file.write_text(prompt)
         env = {

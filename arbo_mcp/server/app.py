@@ -20,7 +20,7 @@ from arbo_mcp.server import reads, writes
 from arbo_mcp.server.history import HistoryIndex
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
 from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round
-from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_instruction
+from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_published_round
 
 __all__ = ["OBSERVATIONS_URI", "ROUND_URI", "TOOLS", "ServerSettings", "build_server"]
 
@@ -169,20 +169,8 @@ def _register_prompt(server: MCPServer[RunState], layout: RunLayout) -> None:
             raise ToolError(str(error)) from None
         task_prompt = _read_text(layout.task_md, "TASK.md")
         found = _ACCEPTANCE_KEY.search(task_prompt)
-        instruction = render_instruction(
-            round_number=round_state.round,
-            candidate_dir=round_state.candidate_dir,
-            acceptance_key=found[1] if found else "the acceptance metric",
-            n_max=round_state.n_max,
-            samples_used=round_state.samples_used,
-            max_samples=round_state.samples_max,
-            attempts_used=round_state.attempts_used,
-            max_attempts=round_state.attempts_max,
-            incumbent=round_state.incumbent,
-            deadline=round_state.deadline.isoformat() if round_state.deadline else None,
-        )
-        parts = (instruction, task_prompt, round_state.steering_prompt)
-        return "\n\n---\n\n".join(part.strip() for part in parts) + "\n"
+        acceptance_key = found[1] if found else "the acceptance metric"
+        return render_published_round(round_state, task_prompt, acceptance_key)
 
 
 def _register_legacy_subscriptions(server: MCPServer[RunState]) -> None:

@@ -20,6 +20,7 @@ Public surface:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Literal, Protocol
 
 __all__ = [
@@ -27,7 +28,9 @@ __all__ = [
     "INSTRUCTION_NAME",
     "Incumbent",
     "IncumbentView",
+    "PublishedRound",
     "render_instruction",
+    "render_published_round",
     "render_round_prompt",
     "render_task_prompt",
     "steering_prompt",
@@ -335,6 +338,40 @@ def render_round_prompt(
     )
     steering = steering_prompt(mode, bootstrap_sha=bootstrap_sha)
     parts = (instruction, task_prompt, steering)
+    return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
+
+
+class PublishedRound(Protocol):
+    """What the round prompt reads of a published round (records.RoundState has it)."""
+
+    round: int
+    candidate_dir: str
+    n_max: int
+    samples_used: int
+    samples_max: int
+    attempts_used: int
+    attempts_max: int
+    incumbent: IncumbentView | None
+    deadline: datetime | None
+    steering_prompt: str
+
+
+def render_published_round(state: PublishedRound, task_prompt: str, acceptance_key: str) -> str:
+    """The round prompt of a published round.json: the input the host gives a per-round agent run and
+    the text the server's `reward_design` prompt serves, from one function so the two cannot drift."""
+    instruction = render_instruction(
+        round_number=state.round,
+        candidate_dir=state.candidate_dir,
+        acceptance_key=acceptance_key,
+        n_max=state.n_max,
+        samples_used=state.samples_used,
+        max_samples=state.samples_max,
+        attempts_used=state.attempts_used,
+        max_attempts=state.attempts_max,
+        incumbent=state.incumbent,
+        deadline=state.deadline.isoformat(timespec="seconds") if state.deadline else None,
+    )
+    parts = (instruction, task_prompt, state.steering_prompt)
     return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
 
 
