@@ -239,7 +239,9 @@ def _score(
         "cpu": cpu,
         "recording": recording.to_json() if recording else None,
     }
-    job["records" if on_records else "checkpoints"] = entries
+    job["checkpoints"] = checkpoints  # a task scored on records still gets its trained policy drawn
+    if on_records:
+        job["records"] = entries
     scoring_started = time.monotonic()
     status = _run_child("oracle.scorer", job, workdir / "scorer.log", on_scorer)
     base = {**base, "score_seconds": time.monotonic() - scoring_started}
@@ -263,7 +265,9 @@ def _score(
     best = max(steps, key=lambda t: (scored[t], t))
     if keep_policy is not None:
         keep_policy.parent.mkdir(parents=True, exist_ok=True)
-        source = next(c["path"] for c in checkpoints if c["timesteps"] == best)
+        # The best checkpoint; a task scored on its training episodes keeps the policy it ended with.
+        kept = checkpoints[-1] if on_records else next(c for c in checkpoints if c["timesteps"] == best)
+        source = kept["path"]
         shutil.copyfile(source, keep_policy)
     return CandidateResult(
         **base,

@@ -185,9 +185,10 @@ def log_rollout(task: Any, policy: Callable[[np.ndarray], np.ndarray], seed: int
             return 0
         logger.begin(env)
         logger.record(env)
+        act = getattr(task, "rollout_action", None) or (lambda policy, obs: policy(obs[None])[0])
         steps, done = 0, False
         while not done:
-            obs, _, terminated, truncated, _ = env.step(policy(obs[None])[0])
+            obs, _, terminated, truncated, _ = env.step(act(policy, obs))
             logger.record(env)
             steps, done = steps + 1, terminated or truncated
         logger.send(_Under(segments, "rollout"))
@@ -209,23 +210,27 @@ class _Under:
         self._segments.log(f"{self._prefix}/{path}" if path else self._prefix, *archetypes, static=static)
 
 
-def record_scoring(task: Any, spec: Any, scored: dict[int, tuple[float, Any]], seed: int) -> None:
-    """The metric at each checkpoint under `train/<key>`, and one held-out episode of the best one."""
+def record_scoring(
+    task: Any,
+    spec: Any,
+    values: dict[int, float],
+    policy: Callable[[np.ndarray], np.ndarray],
+    about: str,
+    seed: int,
+) -> None:
+    """The metric at each scored point under `train/<key>`, then one held-out episode of `policy`."""
     import rerun as rr
 
     from oracle.recording import RecordingSpec
 
     segments = Segments(RecordingSpec.from_json(spec), "scorer")
-    steps = sorted(scored)
+    steps = sorted(values)
     segments.send_columns(
         entity("train", task.spec.metric.key),
         [rr.TimeColumn("timesteps", sequence=steps)],
-        rr.Scalars.columns(scalars=[scored[t][0] for t in steps]),
+        rr.Scalars.columns(scalars=[values[t] for t in steps]),
     )
-    # The same choice as the oracle's: the best value, the later checkpoint on a tie.
-    best = max(steps, key=lambda t: (scored[t][0], t))
-    about = f"Checkpoint at {best:,} timesteps ({task.spec.metric.key} {scored[best][0]:g}), held-out seed {seed}."
     segments.log("rollout/about", rr.TextDocument(about), static=True)
     segments.flush()
-    log_rollout(task, scored[best][1], seed, segments)
+    log_rollout(task, policy, seed, segments)
     segments.close()

@@ -8,6 +8,7 @@ learner reported, and writes one JSON line per checkpoint on stdout.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import sys
@@ -24,9 +25,14 @@ def load_policy(task, checkpoint: dict[str, Any]):
 
     from oracle.algorithms import fresh_policy
 
-    probe = task.make_env()
-    policy = fresh_policy(task.spec.training, probe.observation_space, probe.action_space)
-    probe.close()
+    spaces = getattr(task, "policy_spaces", None)
+    if spaces is not None:  # the policy acts on part of the env's observation (one traffic intersection)
+        observation_space, action_space = spaces()
+    else:
+        probe = task.make_env()
+        observation_space, action_space = probe.observation_space, probe.action_space
+        probe.close()
+    policy = fresh_policy(task.spec.training, observation_space, action_space)
     policy.load_state_dict(checkpoint["policy"])
     mean = checkpoint["obs_mean"].numpy()
     std = np.sqrt(checkpoint["obs_var"].numpy() + checkpoint["epsilon"])
@@ -44,8 +50,6 @@ def load_policy(task, checkpoint: dict[str, Any]):
 
 
 def score(job: dict[str, Any], out) -> None:
-    import torch
-
     import tasks
     from oracle.algorithms import pin
 
@@ -54,26 +58,51 @@ def score(job: dict[str, Any], out) -> None:
     seeds = [task.spec.metric.seed_base + i for i in range(job["episodes"])]
     # Records of training episodes (a task scored on them) or checkpoints, each checked against its hash.
     on_records = "records" in job
-    scored: dict[int, tuple[float, Any]] = {}
+    values: dict[int, float] = {}
+    policies: dict[int, Any] = {}
     for entry in job["records"] if on_records else job["checkpoints"]:
-        data = Path(entry["path"]).read_bytes()
-        if hashlib.sha256(data).hexdigest() != entry["sha256"]:
-            raise RuntimeError(f"{entry['path']} changed after the learner wrote it")
         if on_records:
+            _checked(entry)
             value = float(task.episode_metric(Path(entry["path"])))
         else:
-            checkpoint = torch.load(entry["path"], weights_only=True)
-            policy = load_policy(task, checkpoint)
+            policies[entry["timesteps"]] = policy = load_policy(task, _load(entry))
             value = task.evaluate_policy(policy, seeds)
-            scored[entry["timesteps"]] = (value, policy)
+        values[entry["timesteps"]] = value
         out.write(json.dumps({"event": "scored", "timesteps": entry["timesteps"], "value": value}) + "\n")
-    if job.get("recording") and scored:
+    if job.get("recording") and values:
         from oracle.rollout import record_scoring
 
         try:
-            record_scoring(task, job["recording"], scored, seeds[0])
+            if on_records:
+                # Training episodes cannot be replayed (they explored); show the trained policy instead.
+                final = job["checkpoints"][-1]
+                policy = load_policy(task, _load(final))
+                about = f"The policy at the end of training ({final['timesteps']:,} timesteps), greedy"
+            else:
+                # The same choice as the oracle's: the best value, the later checkpoint on a tie.
+                best = max(values, key=lambda t: (values[t], t))
+                policy = policies[best]
+                about = f"Checkpoint at {best:,} timesteps ({task.spec.metric.key} {values[best]:g})"
+            record_scoring(
+                task, job["recording"], values, policy, f"{about}, held-out seed {seeds[0]}.", seeds[0]
+            )
         except Exception:  # the recording is for watching; the score stands without it
             traceback.print_exc()
+
+
+def _checked(entry: dict[str, Any]) -> bytes:
+    """The bytes of the file the learner reported, once they are checked against the hash it reported
+    (these bytes are what is used: the file is not read a second time)."""
+    data = Path(entry["path"]).read_bytes()
+    if hashlib.sha256(data).hexdigest() != entry["sha256"]:
+        raise RuntimeError(f"{entry['path']} changed after the learner wrote it")
+    return data
+
+
+def _load(entry: dict[str, Any]) -> dict[str, Any]:
+    import torch
+
+    return torch.load(io.BytesIO(_checked(entry)), weights_only=True)
 
 
 def main() -> None:

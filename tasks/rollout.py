@@ -7,6 +7,8 @@ whole logger (a SUMO task draws lanes and vehicles in 2D) with `rollout_logger`:
     class MyTask:
         def rollout_markers(self, env) -> Sequence[Marker]: ...   # after reset and after every step
         def rollout_logger(self) -> RolloutLogger: ...            # replaces the MuJoCo logger
+        def rollout_action(self, policy, obs) -> action: ...      # default: policy(obs[None])[0]
+        rollout_view = "2d"                                       # default "3d": the viewer's layout
 
 Nothing here imports Rerun; a custom logger does, since it builds Rerun archetypes itself.
 """
@@ -57,3 +59,11 @@ class RolloutLogger(Protocol):
     def record(self, env: Any) -> None: ...
 
     def send(self, sink: RecordingSink) -> None: ...
+
+
+def view_of(task: Any) -> str:
+    """The kind of view a task's rollout is drawn for: "3d" (the default, MuJoCo worlds) or "2d" (maps)."""
+    view = getattr(task, "rollout_view", "3d")
+    if view not in ("2d", "3d"):
+        raise ValueError(f"rollout_view must be '2d' or '3d', not {view!r}")
+    return view

@@ -45,3 +45,16 @@ def series(rows: dict[str, list], timeline: str, component: str) -> list[tuple[i
         for t, v in zip(rows[timeline], rows[component], strict=True)
     ]
     return sorted(pairs, key=lambda p: p[0])
+
+
+def view_classes(path: Path) -> list[str]:
+    """The kinds of view ("2D", "3D", "TimeSeries", ...) the file's default layout (blueprint) holds."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reader = rc.RrdReader(path)
+        (blueprint,) = reader.blueprints()
+        kinds = []
+        for chunk in reader.stream(store=blueprint):
+            for value in columns(chunk).get("ViewBlueprint:class_identifier", []):
+                kinds.extend(value if isinstance(value, list) else [value])
+    return sorted(kinds)

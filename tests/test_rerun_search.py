@@ -20,7 +20,7 @@ import pytest
 
 import tasks
 from tests.conftest import ROOT
-from tests.rerun_read import chunks, entities, series
+from tests.rerun_read import chunks, entities, series, view_classes
 
 pytestmark = pytest.mark.mujoco
 
@@ -176,6 +176,7 @@ def test_the_recording_has_one_recording_of_the_run_and_a_default_layout(search)
         (recording,) = reader.recordings()
         assert (recording.application_id, recording.recording_id) == ("arbo", "search")
         assert reader.blueprints()
+    assert "3D" in view_classes(search["run"] / "recording.rrd")  # the Reacher's world
     assert not list((search["run"] / "host" / "rerun").glob("*.rrd")), "every segment was folded in"
 
 

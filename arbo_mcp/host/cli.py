@@ -24,6 +24,7 @@ from arbo_mcp.host.rerun_options import RerunOptions, rerun_options
 from arbo_mcp.host.run_cli import run
 from arbo_mcp.host.validate_cli import validate
 from arbo_mcp.host.view_cli import view
+from tasks.rollout import view_of
 
 err = Console(stderr=True)
 
@@ -107,7 +108,8 @@ def evaluate(
     """
     import oracle
 
-    spec = _task(task_id).spec
+    the_task = _task(task_id)
+    spec = the_task.spec
     if profile not in spec.profiles:
         raise click.BadParameter(
             f"task {task_id!r} has profiles {', '.join(spec.profiles)}", param_hint="--profile"
@@ -126,7 +128,9 @@ def evaluate(
         TimeRemainingColumn(),
     )
     with (
-        evaluation_recording(recording, rerun, file.name, spec.metric.key) as spec_of_recording,
+        evaluation_recording(
+            recording, rerun, file.name, spec.metric.key, view_of(the_task)
+        ) as spec_of_recording,
         Progress(*columns, console=err, transient=True) as bar,
     ):
         job = bar.add_task(f"training {file.name}", total=total)

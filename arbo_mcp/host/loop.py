@@ -44,6 +44,7 @@ from arbo_mcp.workspace import (
 from arbo_mcp.workspace.prompts import render_published_round, render_task_prompt, steering_prompt
 from clients import agents
 from clients.agents import ServerSpec
+from tasks.rollout import view_of
 
 COMMIT_POLL_S = 0.5
 
@@ -104,7 +105,9 @@ class Host:
             self.bootstrap_sha = repo.bootstrap_sha
         rerun = rerun or RerunOptions()
         self.recording = (
-            RunRecording.for_run(self.layout.root, self.config.run_id, self.task.spec.metric.key, rerun)
+            RunRecording.for_run(
+                self.layout.root, self.config.run_id, self.task.spec.metric.key, rerun, view_of(self.task)
+            )
             if rerun.enabled
             else None
         )

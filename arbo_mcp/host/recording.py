@@ -38,12 +38,22 @@ def segment_dir(root: Path) -> Path:
 class RunRecording:
     """One run's recording. `start`, then `candidate` for each evaluation, `round_done` after each round."""
 
-    def __init__(self, file: Path, segments: Path, recording_id: str, metric_key: str, options: RerunOptions):
+    def __init__(
+        self,
+        file: Path,
+        segments: Path,
+        recording_id: str,
+        metric_key: str,
+        options: RerunOptions,
+        view: str = "3d",
+    ):
         self.file = Path(file)
         self.segments = Path(segments)
         self.recording_id = recording_id
         self.metric_key = metric_key
         self.options = options
+        self.view = view
+        """"3d" or "2d": how the task's rollouts are drawn (tasks.rollout.view_of)."""
         self.live_url: str | None = None
         self._live: Any = None
 
@@ -61,7 +71,7 @@ class RunRecording:
 
                 if self.file.exists():
                     rr.send_chunks(list(read_chunks(self.file)), recording=self._live)
-                send_blueprint(self._live, blueprint(_focus(observations)))
+                send_blueprint(self._live, blueprint(_focus(observations), self.view))
 
     def _open_live(self) -> None:
         from oracle.recording import APPLICATION_ID, live_stream
@@ -87,8 +97,10 @@ class RunRecording:
                 self.live_url = self.options.connect
 
     @classmethod
-    def for_run(cls, root: Path, recording_id: str, metric_key: str, options: RerunOptions) -> RunRecording:
-        return cls(recording_file(root), segment_dir(root), recording_id, metric_key, options)
+    def for_run(
+        cls, root: Path, recording_id: str, metric_key: str, options: RerunOptions, view: str = "3d"
+    ) -> RunRecording:
+        return cls(recording_file(root), segment_dir(root), recording_id, metric_key, options, view)
 
     def candidate(self, round: int | None, file: str) -> Any:
         """Where the candidate `file` of `round` logs (an oracle RecordingSpec)."""
@@ -111,7 +123,7 @@ class RunRecording:
                 from oracle.recording import send_blueprint
 
                 _send_search(self._live, observations, self.metric_key, only_last=True)
-                send_blueprint(self._live, blueprint(_focus(observations)), make_active=False)
+                send_blueprint(self._live, blueprint(_focus(observations), self.view), make_active=False)
         self.fold(observations)
 
     def close(self, observations: Sequence[Observation]) -> None:
@@ -122,11 +134,16 @@ class RunRecording:
 
     def fold(self, observations: Sequence[Observation]) -> None:
         with _quiet(f"writing {self.file}"):
-            fold(self.file, self.segments, self.recording_id, observations, self.metric_key)
+            fold(self.file, self.segments, self.recording_id, observations, self.metric_key, self.view)
 
 
 def fold(
-    file: Path, segments: Path, recording_id: str, observations: Sequence[Observation], metric_key: str
+    file: Path,
+    segments: Path,
+    recording_id: str,
+    observations: Sequence[Observation],
+    metric_key: str,
+    view: str = "3d",
 ) -> None:
     """Rewrite `file` from itself (less `/search`), the segments and `/search` from `observations`."""
     import rerun as rr
@@ -155,7 +172,7 @@ def fold(
         ops = [
             lambda stream: rr.send_chunks(keep, recording=stream),
             lambda stream: _send_search(stream, observations, metric_key),
-            lambda stream: send_blueprint(stream, blueprint(_focus(observations))),
+            lambda stream: send_blueprint(stream, blueprint(_focus(observations), view)),
         ]
         write_atomic(file, render(recording_id, ops))
         for segment in folded:
@@ -282,10 +299,13 @@ def _focus(observations: Sequence[Observation]) -> str | None:
     return entity("candidates", chosen[0], Path(chosen[1]).name) if chosen else None
 
 
-def blueprint(focus: str | None) -> Any:
-    """The default layout: the search on one tab, the focused candidate's rollout and curves on another."""
+def blueprint(focus: str | None, view: str = "3d") -> Any:
+    """The default layout: the search on one tab, the focused candidate's rollout and curves on another.
+
+    `view` "2d" draws the rollout as a map (traffic), "3d" as a world (MuJoCo)."""
     import rerun.blueprint as rrb
 
+    spatial = rrb.Spatial2DView if view == "2d" else rrb.Spatial3DView
     origin = f"/{focus}" if focus else "/candidates"
     return rrb.Blueprint(
         rrb.Tabs(
@@ -302,7 +322,7 @@ def blueprint(focus: str | None) -> Any:
                 name="search",
             ),
             rrb.Horizontal(
-                rrb.Spatial3DView(origin=f"{origin}/rollout" if focus else origin, name="rollout"),
+                spatial(origin=f"{origin}/rollout" if focus else origin, name="rollout"),
                 rrb.TimeSeriesView(origin=f"{origin}/train" if focus else origin, name="training curves"),
                 name="incumbent" if focus else "candidates",
             ),
@@ -333,7 +353,7 @@ def _locked(path: Path) -> Iterator[None]:
 
 @contextlib.contextmanager
 def evaluation_recording(
-    file: Path | None, options: RerunOptions, reward_file: str, metric_key: str
+    file: Path | None, options: RerunOptions, reward_file: str, metric_key: str, view: str = "3d"
 ) -> Iterator[Any]:
     """`arbo evaluate`'s one-candidate recording: yields the candidate's RecordingSpec, or None when
     nothing was asked for (no `--recording` file and no live sink)."""
@@ -352,6 +372,7 @@ def evaluation_recording(
             f"evaluate-{Path(reward_file).stem}-{stamp}",
             metric_key,
             options,
+            view,
         )
         recording.start([])
         yield recording.candidate(None, reward_file)

@@ -30,16 +30,18 @@ def _fold_leftovers(root: Path) -> None:
     import tasks
     from arbo_mcp.host.runconfig import read_run_toml
     from arbo_mcp.workspace import ObservationLog, RunLayout
+    from tasks.rollout import view_of
 
     layout = RunLayout(root)
     config = read_run_toml(layout.run_toml)
-    key = tasks.make(config.task).spec.metric.key
+    task = tasks.make(config.task)
     fold(
         recording_file(root),
         segment_dir(root),
         config.run_id,
         ObservationLog(layout.observations).read(),
-        key,
+        task.spec.metric.key,
+        view_of(task),
     )
 
 

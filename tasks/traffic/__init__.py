@@ -150,6 +150,24 @@ class TrafficTask:
 
         return NetworkEnv(self.network)
 
+    rollout_view = "2d"
+    """The rollout is a map (tasks/traffic/rollout.py), shown in a 2D view."""
+
+    def rollout_logger(self):
+        from tasks.traffic.rollout import TrafficRolloutLogger
+
+        return TrafficRolloutLogger()
+
+    def rollout_action(self, policy: Policy, obs: np.ndarray) -> np.ndarray:
+        """The shared policy acts on every intersection's row at once."""
+        return np.asarray(policy(obs)).reshape(-1)
+
+    def policy_spaces(self):
+        """What the shared policy sees and picks: one intersection's observation row and green phase."""
+        from tasks.traffic.vec import row_spaces
+
+        return row_spaces(self.network)
+
     def make_vec_env(self, record_dir: Path | None = None):
         """The learner's env: each intersection one sub-env of an SB3 VecEnv (shared parameters)."""
         from tasks.traffic.vec import IntersectionVecEnv

@@ -8,8 +8,9 @@ candidate's learner in a process of its own, so candidates never share a simulat
 from __future__ import annotations
 
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -179,7 +180,30 @@ class NetworkEnv(gym.Env):
         self._seed = 0
         self._running = False
         self._intersections: list[Intersection] = []
+        self._watchers: list[Callable[[Any], None]] = []
         self.tripinfo: Path | None = None
+
+    @property
+    def sumo(self) -> Any:
+        """The libsumo module driving this env's simulation (only while an episode runs)."""
+        if not self._running:
+            raise TaskError("the simulation is not running: reset() first")
+        return _libsumo()
+
+    @property
+    def intersections(self) -> list[Intersection]:
+        """The episode's signalised intersections, in observation-row order."""
+        return list(self._intersections)
+
+    def watch(self, callback: Callable[[Any], None]) -> None:
+        """Call `callback(libsumo)` after every simulated second of this episode (a rollout logger's hook)."""
+        self._watchers.append(callback)
+
+    def _advance(self, sumo, seconds: int) -> None:
+        for _ in range(seconds):
+            sumo.simulationStep()
+            for watcher in self._watchers:
+                watcher(sumo)
 
     def _records(self) -> Path:
         if self._record_dir is None:
@@ -193,6 +217,7 @@ class NetworkEnv(gym.Env):
         if seed is not None:
             self._seed, self._episode = int(seed), 0
         self._stop()
+        self._watchers = []
         _claim(self)
         sumo = _libsumo()
         self.tripinfo = self._records() / f"tripinfo_{self._episode:05d}.xml"
@@ -224,12 +249,10 @@ class NetworkEnv(gym.Env):
         action = np.asarray(action).reshape(len(self._intersections))
         for x, a in zip(self._intersections, action, strict=True):
             x.request(sumo, a)
-        for _ in range(doc.YELLOW):
-            sumo.simulationStep()
+        self._advance(sumo, doc.YELLOW)
         for x in self._intersections:
             x.switch(sumo)
-        for _ in range(doc.CONTROL_STEP - doc.YELLOW):
-            sumo.simulationStep()
+        self._advance(sumo, doc.CONTROL_STEP - doc.YELLOW)
         for x in self._intersections:
             x.since_change = doc.CONTROL_STEP - doc.YELLOW if x.changed else x.since_change + doc.CONTROL_STEP
         obs, states = self._observe(sumo, action)
