@@ -120,3 +120,19 @@ class TaskSpec(Frozen):
         except KeyError:
             known = ", ".join(sorted(self.profiles))
             raise KeyError(f"task {self.id!r} has no profile {name!r}; known profiles: {known}") from None
+
+
+HELD_OUT_SEED_BASE = 1_000_000
+"""Held-out evaluation episode i of the MuJoCo tasks is reset with seed 1,000,000 + i."""
+
+
+def success_rate_metric(aggregation: str, episodes: int = 100) -> MetricSpec:
+    """A sparse-success task's metric: the share of held-out episodes whose `aggregation` rule holds."""
+    return MetricSpec(
+        key="success_rate",
+        kind="success_rate",
+        range=(0.0, 1.0),
+        aggregation=aggregation,
+        episodes=episodes,
+        seed_base=HELD_OUT_SEED_BASE,
+    )

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tasks.base import Policy
-from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
 
 DESCRIPTION = """\
 A robotic hand with five fingers and 24 joints, mounted on an arm that can move and turn it, faces a
@@ -31,24 +31,13 @@ class AdroitDoorTask:
             state=env.STATE_FIELDS,
             action_shape=(env.N_ACTUATORS,),
             action_doc=env.ACTION_DOC,
-            metric=MetricSpec(
-                key="success_rate",
-                kind="success_rate",
-                range=(0.0, 1.0),
-                aggregation=(
-                    "share of held-out episodes in which the door hinge is at or past "
-                    f"{env.OPEN_ANGLE} rad on more than {env.OPEN_STEPS_FOR_SUCCESS} of the "
-                    f"{env.EPISODE_STEPS} steps (the benchmark's rule; deterministic policy)"
-                ),
-                episodes=100,
-                seed_base=1_000_000,
+            metric=success_rate_metric(
+                "share of held-out episodes in which the door hinge is at or past "
+                f"{env.OPEN_ANGLE} rad on more than {env.OPEN_STEPS_FOR_SUCCESS} of the "
+                f"{env.EPISODE_STEPS} steps (the benchmark's rule; deterministic policy)"
             ),
+            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                algorithm="PPO",
-                policy="MlpPolicy",
-                n_envs=1,
-                normalize_obs=True,
-                normalize_reward=True,
                 hyperparameters={},
                 source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (normalize: true, SB3 "
                 "PPO defaults); neither the zoo nor gymnasium-robotics publishes an Adroit entry",

@@ -82,12 +82,8 @@ class _AntTask:
                 episodes=self.profiles["standard"].eval_episodes,
                 seed_base=1_000_000,
             ),
+            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                algorithm="PPO",
-                policy="MlpPolicy",
-                n_envs=1,
-                normalize_obs=True,
-                normalize_reward=True,
                 hyperparameters=RL_ZOO_ANT_PPO,
                 policy_kwargs=RL_ZOO_MUJOCO_POLICY,
                 source=(

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tasks.base import Policy
-from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
 
 DESCRIPTION = """\
 A seven-joint arm stands beside a table on which a small cylinder rests. Each episode the cylinder
@@ -35,23 +35,12 @@ class PusherTask:
             state=env.STATE_FIELDS,
             action_shape=(env.N_JOINTS,),
             action_doc=env.ACTION_DOC,
-            metric=MetricSpec(
-                key="success_rate",
-                kind="success_rate",
-                range=(0.0, 1.0),
-                aggregation=(
-                    "share of held-out episodes whose last step leaves the object's centre within "
-                    f"{env.SUCCESS_DISTANCE} m of the goal in the table plane (deterministic policy)"
-                ),
-                episodes=100,
-                seed_base=1_000_000,
+            metric=success_rate_metric(
+                "share of held-out episodes whose last step leaves the object's centre within "
+                f"{env.SUCCESS_DISTANCE} m of the goal in the table plane (deterministic policy)"
             ),
+            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                algorithm="PPO",
-                policy="MlpPolicy",
-                n_envs=1,
-                normalize_obs=True,
-                normalize_reward=True,
                 hyperparameters=RL_ZOO_MUJOCO_DEFAULT_PPO,
                 source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (normalize: true, SB3 "
                 "PPO defaults); the zoo has no Pusher entry",

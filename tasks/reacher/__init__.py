@@ -7,7 +7,7 @@ from pathlib import Path
 
 from tasks.base import Policy
 from tasks.rollout import Marker
-from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
 
 DESCRIPTION = """\
 A two-link arm lies flat on a table, its shoulder fixed at the origin. Each episode a target appears at
@@ -44,23 +44,12 @@ class ReacherTask:
             state=env.STATE_FIELDS,
             action_shape=(2,),
             action_doc=env.ACTION_DOC,
-            metric=MetricSpec(
-                key="success_rate",
-                kind="success_rate",
-                range=(0.0, 1.0),
-                aggregation=(
-                    "share of held-out episodes whose last step leaves the fingertip within "
-                    f"{env.SUCCESS_DISTANCE} m of the target (deterministic policy)"
-                ),
-                episodes=100,
-                seed_base=1_000_000,
+            metric=success_rate_metric(
+                "share of held-out episodes whose last step leaves the fingertip within "
+                f"{env.SUCCESS_DISTANCE} m of the target (deterministic policy)"
             ),
+            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                algorithm="PPO",
-                policy="MlpPolicy",
-                n_envs=1,
-                normalize_obs=True,
-                normalize_reward=True,
                 hyperparameters=RL_ZOO_REACHER_PPO,
                 source="rl-baselines3-zoo hyperparams/ppo.yml, Reacher (tuned, normalize: true)",
             ),

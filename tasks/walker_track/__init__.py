@@ -64,12 +64,8 @@ class WalkerTrackTask:
                 episodes=profiles["standard"].eval_episodes,
                 seed_base=1_000_000,
             ),
+            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                algorithm="PPO",
-                policy="MlpPolicy",
-                n_envs=1,
-                normalize_obs=True,
-                normalize_reward=True,
                 hyperparameters=RL_ZOO_WALKER2D_PPO,
                 source="rl-baselines3-zoo hyperparams/ppo.yml, Walker2d-v4 (tuned, normalize: true)",
             ),
