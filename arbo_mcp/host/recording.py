@@ -46,6 +46,7 @@ class RunRecording:
         metric_key: str,
         options: RerunOptions,
         view: str = "3d",
+        only: str | None = None,
     ):
         self.file = Path(file)
         self.segments = Path(segments)
@@ -54,6 +55,8 @@ class RunRecording:
         self.options = options
         self.view = view
         """"3d" or "2d": how the task's rollouts are drawn (tasks.rollout.view_of)."""
+        self.only = only
+        """The reward file of a one-candidate recording (`arbo evaluate`): the layout opens on it."""
         self.live_url: str | None = None
         self._live: Any = None
 
@@ -71,7 +74,7 @@ class RunRecording:
 
                 if self.file.exists():
                     rr.send_chunks(list(read_chunks(self.file)), recording=self._live)
-                send_blueprint(self._live, blueprint(_focus(observations), self.view))
+                send_blueprint(self._live, self._blueprint(observations))
 
     def _open_live(self) -> None:
         from oracle.recording import APPLICATION_ID, live_stream
@@ -116,6 +119,9 @@ class RunRecording:
             live_url=url,
         )
 
+    def _blueprint(self, observations: Sequence[Observation]) -> Any:
+        return _layout(observations, self.view, self.only)
+
     def round_done(self, observations: Sequence[Observation]) -> None:
         """Send the new round's `/search` rows live and fold the round into the file."""
         if self._live is not None:
@@ -123,7 +129,7 @@ class RunRecording:
                 from oracle.recording import send_blueprint
 
                 _send_search(self._live, observations, self.metric_key, only_last=True)
-                send_blueprint(self._live, blueprint(_focus(observations), self.view), make_active=False)
+                send_blueprint(self._live, self._blueprint(observations), make_active=False)
         self.fold(observations)
 
     def close(self, observations: Sequence[Observation]) -> None:
@@ -134,7 +140,15 @@ class RunRecording:
 
     def fold(self, observations: Sequence[Observation]) -> None:
         with _quiet(f"writing {self.file}"):
-            fold(self.file, self.segments, self.recording_id, observations, self.metric_key, self.view)
+            fold(
+                self.file,
+                self.segments,
+                self.recording_id,
+                observations,
+                self.metric_key,
+                self.view,
+                self.only,
+            )
 
 
 def fold(
@@ -144,6 +158,7 @@ def fold(
     observations: Sequence[Observation],
     metric_key: str,
     view: str = "3d",
+    only: str | None = None,
 ) -> None:
     """Rewrite `file` from itself (less `/search`), the segments and `/search` from `observations`."""
     import rerun as rr
@@ -172,7 +187,7 @@ def fold(
         ops = [
             lambda stream: rr.send_chunks(keep, recording=stream),
             lambda stream: _send_search(stream, observations, metric_key),
-            lambda stream: send_blueprint(stream, blueprint(_focus(observations), view)),
+            lambda stream: send_blueprint(stream, _layout(observations, view, only)),
         ]
         write_atomic(file, render(recording_id, ops))
         for segment in folded:
@@ -286,6 +301,14 @@ def search_rows(observations: Sequence[Observation], key: str) -> Iterator[dict[
         }
 
 
+def _layout(observations: Sequence[Observation], view: str, only: str | None) -> Any:
+    if only is None:
+        return blueprint(_focus(observations), view)
+    from oracle.recording import entity
+
+    return blueprint(entity("candidates", Path(only).name), view, single=True)
+
+
 def _focus(observations: Sequence[Observation]) -> str | None:
     """The candidate the default layout shows: the incumbent, else the latest scored one."""
     from oracle.recording import entity
@@ -299,14 +322,23 @@ def _focus(observations: Sequence[Observation]) -> str | None:
     return entity("candidates", chosen[0], Path(chosen[1]).name) if chosen else None
 
 
-def blueprint(focus: str | None, view: str = "3d") -> Any:
+def blueprint(focus: str | None, view: str = "3d", single: bool = False) -> Any:
     """The default layout: the search on one tab, the focused candidate's rollout and curves on another.
 
-    `view` "2d" draws the rollout as a map (traffic), "3d" as a world (MuJoCo)."""
+    `view` "2d" draws the rollout as a map (traffic), "3d" as a world (MuJoCo). `single` (a recording
+    of one candidate, no search) opens on the candidate's tab with the rollout's timeline."""
     import rerun.blueprint as rrb
 
-    spatial = rrb.Spatial2DView if view == "2d" else rrb.Spatial3DView
     origin = f"/{focus}" if focus else "/candidates"
+    rollout = f"{origin}/rollout" if focus else origin
+    if view == "2d":  # a map, with the signals' chosen phases under it
+        world = rrb.Vertical(
+            rrb.Spatial2DView(origin=rollout, name="rollout"),
+            rrb.TimeSeriesView(origin=f"{rollout}/signals", name="signal phases"),
+            row_shares=[3, 1],
+        )
+    else:
+        world = rrb.Spatial3DView(origin=rollout, name="rollout")
     return rrb.Blueprint(
         rrb.Tabs(
             rrb.Horizontal(
@@ -322,12 +354,13 @@ def blueprint(focus: str | None, view: str = "3d") -> Any:
                 name="search",
             ),
             rrb.Horizontal(
-                spatial(origin=f"{origin}/rollout" if focus else origin, name="rollout"),
+                world,
                 rrb.TimeSeriesView(origin=f"{origin}/train" if focus else origin, name="training curves"),
-                name="incumbent" if focus else "candidates",
+                name="candidate" if single else "incumbent" if focus else "candidates",
             ),
+            active_tab=1 if single else 0,
         ),
-        rrb.TimePanel(timeline="samples"),
+        rrb.TimePanel(timeline="rollout_step" if single else "samples"),
         collapse_panels=False,
     )
 
@@ -373,6 +406,7 @@ def evaluation_recording(
             metric_key,
             options,
             view,
+            only=reward_file,
         )
         recording.start([])
         yield recording.candidate(None, reward_file)
