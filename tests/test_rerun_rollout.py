@@ -120,3 +120,30 @@ def test_a_reacher_rollout_poses_each_body_as_the_simulation_did(tmp_path: Path)
         assert np.array([t[0] for t in pose["Transform3D:translation"]]) == pytest.approx(
             np.array(expected)[:, b], abs=1e-6
         )
+
+
+@pytest.mark.parametrize("task_id", ["ant_flat", "walker_track"])
+def test_a_velocity_tracking_rollout_draws_the_command_and_the_measured_velocity_as_arrows(
+    task_id, tmp_path: Path
+):
+    task = tasks.make(task_id)
+    env = task.make_env()
+    env.reset(seed=1_000_000)
+    command = np.atleast_1d(env.command).copy()
+    rng = np.random.default_rng(1)
+    segments = _segments(tmp_path)
+    steps = log_rollout(
+        task, lambda obs: rng.uniform(-0.3, 0.3, (1, *env.action_space.shape)), 1_000_000, segments
+    )
+    segments.close()
+    rows = entities(_file(tmp_path))
+    markers = "/candidates/1/reward1.py/rollout/markers"
+    arrows = np.array([v[0] for v in rows[f"{markers}/command"]["Arrows3D:vectors"]])
+    assert len(arrows) == steps + 1  # after reset and after every step
+    # The commanded planar speed, whatever the heading the arrow is turned to.
+    assert np.linalg.norm(arrows[:, :2], axis=1) == pytest.approx(
+        np.hypot(*command[:2]) if len(command) > 1 else command[0], abs=1e-6
+    )
+    measured = np.array([v[0] for v in rows[f"{markers}/velocity"]["Arrows3D:vectors"]])
+    assert len(measured) == steps + 1
+    assert np.abs(measured).max() > 0.01  # the body moved under random actions

@@ -7,7 +7,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import ClassVar
 
+import numpy as np
+
 from tasks.base import Policy
+from tasks.rollout import Marker
 from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
 
 _DESCRIPTION = """\
@@ -51,6 +54,21 @@ RL_ZOO_MUJOCO_POLICY = {
     "activation_fn": "relu",
     "net_arch": {"pi": [256, 256], "vf": [256, 256]},
 }
+
+
+def velocity_arrows(data, command) -> list[Marker]:
+    """The Ant's command and measured velocity as arrows 0.5 m above its torso, in world coordinates."""
+    from tasks.ant.env import _heading
+
+    yaw = _heading(data.qpos[3:7])
+    c, s = np.cos(yaw), np.sin(yaw)
+    above = np.add(data.qpos[:3], (0.0, 0.0, 0.5)).tolist()
+    commanded = [c * command[0] - s * command[1], s * command[0] + c * command[1], 0.0]
+    return [
+        Marker("command", above, vector=commanded, color=(255, 200, 0, 255)),
+        Marker("command_yaw_rate", above, vector=[0.0, 0.0, float(command[2])], color=(255, 120, 0, 255)),
+        Marker("velocity", above, vector=[*data.qvel[:2].tolist(), 0.0], color=(80, 160, 255, 255)),
+    ]
 
 
 class _AntTask:
@@ -99,6 +117,12 @@ class _AntTask:
 
     def evaluate_policy(self, policy: Policy, seeds: Sequence[int]) -> float:
         return self._env.tracking_score(policy, seeds, self.terrain)
+
+    def rollout_markers(self, env) -> list[Marker]:
+        """Arrows over the torso for the rollout (tasks/rollout.py): the commanded planar velocity (the
+        heading-frame command turned into the world frame), the measured one, and the commanded yaw
+        rate as a vertical arrow (right-hand rule; 1 m per m/s or rad/s)."""
+        return velocity_arrows(env.unwrapped.data, env.command)
 
 
 # Not done: at the standard budget the reference reward does not beat the untrained policy. Measured

@@ -5,7 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
 from tasks.base import Policy
+from tasks.rollout import Marker
 from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
 
 DESCRIPTION = """\
@@ -77,3 +80,13 @@ class WalkerTrackTask:
 
     def evaluate_policy(self, policy: Policy, seeds: Sequence[int]) -> float:
         return self._env.tracking_score(policy, seeds)
+
+    def rollout_markers(self, env) -> list[Marker]:
+        """Arrows above the torso for the rollout (tasks/rollout.py): the commanded forward speed and
+        the measured one (1 m per m/s; the walker moves along +x)."""
+        data = env.unwrapped.data
+        above = np.add(data.body("torso").xpos, (0.0, 0.0, 0.6)).tolist()
+        return [
+            Marker("command", above, vector=[env.command, 0.0, 0.0], color=(255, 200, 0, 255)),
+            Marker("velocity", above, vector=[float(data.qvel[0]), 0.0, 0.0], color=(80, 160, 255, 255)),
+        ]
