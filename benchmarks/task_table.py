@@ -1,7 +1,7 @@
 """The README's per-task table: a task's reference and sparse rewards trained on one profile.
 
 Run:  .venv/bin/python benchmarks/task_table.py [--task reacher] [--profile standard] [--seed 0]
-                                               [--workers 2] [--timesteps N]
+                                               [--workers 2] [--timesteps N] [--only sparse]
 
 Both rewards train at once, one per core (`evaluate_batch`), as a round's candidates do; the wall
 time per candidate is therefore the time under a full machine. Prints a Markdown table, then the CPU
@@ -29,12 +29,19 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--timesteps", type=int, help="Override the profile's training timesteps.")
+    parser.add_argument(
+        "--only",
+        choices=["reference", "sparse"],
+        help="Train one of the two rewards (a core for something else).",
+    )
     args = parser.parse_args()
 
     task = tasks.make(args.task)
     files = {"reference": tasks.reference_reward_file(task), "sparse": tasks.sparse_reward_file(task)}
     candidates = [
-        (f"{label}_reward.py", path.read_text()) for label, path in files.items() if path is not None
+        (f"{label}_reward.py", path.read_text())
+        for label, path in files.items()
+        if path is not None and args.only in (None, label)
     ]
     total = args.timesteps or task.spec.profile(args.profile).timesteps
     lock = threading.Lock()
