@@ -134,7 +134,7 @@ class AntFlatTask(_AntTask):
     terrain = "flat"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=34.4 * 60),
+        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.7 * 60),
     }
 
 

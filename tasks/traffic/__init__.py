@@ -209,21 +209,22 @@ class TrafficTask:
             )
 
 
+# seconds: wall time per standard candidate measured on the project's 2-core machine with a core to
+# itself (benchmarks/traffic_table.py; the README's traffic table).
 def cologne1() -> TrafficTask:
-    # seconds: measured per candidate on the project's shared 2-core machine (README, traffic table).
-    return TrafficTask(RESCO["cologne1"], standard_episodes=100, seconds={"standard": 894})
+    return TrafficTask(RESCO["cologne1"], standard_episodes=100, seconds={"standard": 138})
 
 
 def cologne8() -> TrafficTask:
-    return TrafficTask(RESCO["cologne8"], standard_episodes=100)
+    return TrafficTask(RESCO["cologne8"], standard_episodes=100, seconds={"standard": 246})
 
 
 def ingolstadt7() -> TrafficTask:
-    return TrafficTask(RESCO["ingolstadt7"], standard_episodes=100)
+    return TrafficTask(RESCO["ingolstadt7"], standard_episodes=100, seconds={"standard": 270})
 
 
 def grid4x4() -> TrafficTask:
-    return TrafficTask(RESCO["grid4x4"], standard_episodes=100, seconds={"standard": 3036})
+    return TrafficTask(RESCO["grid4x4"], standard_episodes=100, seconds={"standard": 258})
 
 
 def tiny() -> TrafficTask:
