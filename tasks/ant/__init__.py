@@ -127,9 +127,9 @@ class _AntTask:
 
 # Not done: at the standard budget the reference reward does not beat the untrained policy. Measured
 # here (benchmarks/locomotion_table.py --task ant_flat, seed 0): the trained ant learns to stand still,
-# scoring -0.706 at its best checkpoint against the untrained policy's -0.715. A tracking gait needs
-# more than 300k steps (PPO on Ant-v5 is commonly run for 1M+), and 300k already took 34 min per
-# candidate on this shared 2-core machine. The profile is kept so searches and tests can run.
+# -0.706 at its best checkpoint against the untrained policy's -0.715; Isaac Lab's lighter alive bonus
+# and action cost, more policy noise, and 1M steps did not change that (README, "Locomotion"). A
+# standard candidate takes 11.7 min on a core of its own. The profile is kept so searches and tests run.
 class AntFlatTask(_AntTask):
     terrain = "flat"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
