@@ -42,13 +42,15 @@ class AdroitDoorTask:
                 source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (normalize: true, SB3 "
                 "PPO defaults); neither the zoo nor gymnasium-robotics publishes an Adroit entry",
             ),
-            # The standard budget is beyond what this project's 2-core machine runs comfortably: a
-            # training step costs 2-3 ms of CPU here (measured, README "Tasks"), so 1M steps are 35-47
-            # min of a core per candidate, and PPO from scratch may need more than 1M steps to open
-            # the door at all. The quick profile exists for tests only.
+            # The standard budget is more than this project's 2-core machine runs comfortably: measured
+            # here (benchmarks/task_table.py), a 1M-step candidate takes ~29 min of a core, twice the
+            # suite's 15-minute aim; at it the reference reward opens the door in 26% of held-out
+            # episodes, the sparse reward in 1%. The quick profile exists for tests only.
             profiles={
                 "quick": BudgetProfile(timesteps=4096, checkpoints=2, eval_episodes=5),
-                "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=100),
+                "standard": BudgetProfile(
+                    timesteps=1_000_000, checkpoints=10, eval_episodes=100, seconds=29.8 * 60
+                ),
             },
         )
 
