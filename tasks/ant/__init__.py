@@ -138,11 +138,11 @@ class AntFlatTask(_AntTask):
     }
 
 
-# Shares ant_flat's configuration; its standard profile was not trained here (time ran out), so its
-# per-candidate time is not measured (the heightfield makes a physics step ~2x slower than flat ground).
+# Shares ant_flat's configuration, and is not done for the same reason: measured here, -0.711 at its
+# best checkpoint against the untrained policy's -0.718 (it stands); 11.1 min per candidate on a core.
 class AntRoughTask(_AntTask):
     terrain = "rough"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20),
+        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.1 * 60),
     }

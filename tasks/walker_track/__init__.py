@@ -46,7 +46,7 @@ class WalkerTrackTask:
             # Measured (benchmarks/locomotion_table.py --task walker_track, seed 0, 2 cores at load 10-20):
             # reference -0.612 at its best checkpoint (270k) against the untrained policy's -2.171, a noisy
             # curve; a steady gait at the commanded speed needs more (the zoo trains Walker2d for 1M steps).
-            "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=49.5 * 60),
+            "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.3 * 60),
         }
         self.spec = TaskSpec(
             id="walker_track",
