@@ -43,7 +43,7 @@ import gymnasium as gym
 import numpy as np
 
 from tasks.spec import StateField
-from tasks.state import STATE_KEY, vector_size
+from tasks.state import STATE_KEY, offsets, vector_size
 
 EPISODE_STEPS = 400
 STEP_SECONDS = 0.05
@@ -175,11 +175,7 @@ ACTION_DOC = (
 )
 
 _SIZE = vector_size(STATE_FIELDS, (8,))
-_AT: dict[str, slice | int] = {}
-_offset = 0
-for _f in STATE_FIELDS:
-    _AT[_f.name] = _offset if _f.shape == () else slice(_offset, _offset + _f.size)
-    _offset += _f.size
+_AT = offsets(STATE_FIELDS)
 _FEET = ("left_ankle_geom", "right_ankle_geom", "third_ankle_geom", "fourth_ankle_geom")
 
 
