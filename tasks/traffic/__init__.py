@@ -164,7 +164,7 @@ class TrafficTask:
 
     def policy_spaces(self):
         """What the shared policy sees and picks: one intersection's observation row and green phase."""
-        from tasks.traffic.vec import row_spaces
+        from tasks.traffic.simulation import row_spaces
 
         return row_spaces(self.network)
 

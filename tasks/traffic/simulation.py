@@ -157,6 +157,12 @@ class Intersection:
         return speed_sum
 
 
+def row_spaces(network: Network) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
+    """One intersection's observation row and action: the spaces of the shared policy."""
+    n, lanes, _, phases = network.dims
+    return gym.spaces.Box(-np.inf, np.inf, (4 * lanes + phases + n,), np.float32), gym.spaces.Discrete(phases)
+
+
 class NetworkEnv(gym.Env):
     """The whole network as one rewardless env: one row per intersection.
 
@@ -172,7 +178,8 @@ class NetworkEnv(gym.Env):
         self.network = network
         n, lanes, out_lanes, phases = network.dims
         self.fields = doc.state_fields(lanes, out_lanes, phases)
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n, 4 * lanes + phases + n), np.float32)
+        row, _ = row_spaces(network)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n, *row.shape), np.float32)
         self.action_space = gym.spaces.MultiDiscrete([phases] * n)
         self._record_dir = record_dir
         self._scratch: tempfile.TemporaryDirectory | None = None

@@ -9,27 +9,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
 from tasks.state import EPISODE_KEY, STATE_KEY
 from tasks.traffic.networks import Network
-from tasks.traffic.simulation import NetworkEnv
-
-
-def row_spaces(network: Network) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
-    """One intersection's observation row and action: the spaces of the shared policy."""
-    n, lanes, _, phases = network.dims
-    return gym.spaces.Box(-np.inf, np.inf, (4 * lanes + phases + n,), np.float32), gym.spaces.Discrete(phases)
+from tasks.traffic.simulation import NetworkEnv, row_spaces
 
 
 class IntersectionVecEnv(VecEnv):
     def __init__(self, network: Network, record_dir: Path | None = None):
         self.env = NetworkEnv(network, record_dir)
         n, *_ = network.dims
-        if self.env.observation_space.shape[1:] != row_spaces(network)[0].shape:
-            raise AssertionError("NetworkEnv's observation rows and row_spaces disagree")
         self.render_mode = None
         super().__init__(n, *row_spaces(network))
         self._actions = np.zeros(n, dtype=np.int64)
