@@ -21,16 +21,13 @@ an error there makes it answer in prose instead, which the host then sees as a r
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import urlsplit
 
 from chat_server import CANDIDATE
+from standin_http import StandInHandler, arguments, serve
 
 TOOL_PREFIX = "mcp__arbo__"
 PROSE = "I would shape the reward on the distance to the target."
@@ -85,7 +82,7 @@ def designer(request: dict[str, Any], n: int) -> list[dict[str, Any]]:
     if "checkout" not in results:
         branch = "main" if current["mode"] == "exploit" else EXPLORE_BRANCH
         return use("checkout", "checkout", {"branch": branch}, f"This round's branch is {branch}.")
-    for step, tool, arguments in (
+    for step, tool, tool_input in (
         ("write", "write_candidate", {"index": 1, "code": CANDIDATE}),
         ("analysis", "write_analysis", {"text": analysis(current)}),
         ("commit", "commit_round", {"message": "Distance shaping: reward closing on the target"}),
@@ -94,7 +91,7 @@ def designer(request: dict[str, Any], n: int) -> list[dict[str, Any]]:
         if failed(previous):
             return prose(f"{previous} failed: {results[previous][0][:200]}")
         if step not in results:
-            return use(step, tool, arguments, f"Next: {tool}.")
+            return use(step, tool, tool_input, f"Next: {tool}.")
     if failed("commit"):
         return prose(f"commit failed: {results['commit'][0][:200]}")
     return [{"type": "text", "text": DONE}]
@@ -151,15 +148,11 @@ def sse(message: dict[str, Any]) -> bytes:
     return b"".join(f"event: {e['type']}\ndata: {json.dumps(e)}\n\n".encode() for e in events)
 
 
-class Handler(BaseHTTPRequestHandler):
-    server: AnthropicServer
+class Handler(StandInHandler):
     protocol_version = "HTTP/1.1"  # the client keeps its connection; every answer has a length
 
-    def log_message(self, format: str, *args: Any) -> None:  # keep the test output quiet
-        pass
-
     def do_HEAD(self) -> None:
-        self.serve(head=True)
+        self.serve()
 
     def do_GET(self) -> None:
         self.serve()
@@ -167,34 +160,24 @@ class Handler(BaseHTTPRequestHandler):
     def do_POST(self) -> None:
         self.serve()
 
-    def serve(self, head: bool = False) -> None:
-        length = int(self.headers.get("content-length", 0))
-        raw = self.rfile.read(length) if length else b""
-        with self.server.lock:
-            self.server.count += 1
-            n = self.server.count
+    def serve(self) -> None:
+        raw = self.body()
+        n = self.server.number()
         arrived = time.monotonic()
         status, body, payload, kind = self.answer(raw, n)
-        record = {
-            "n": n,
-            "t": arrived,
-            "method": self.command,
-            "path": self.path,
-            "headers": {k: self.headers[k] for k in RECORDED_HEADERS if k in self.headers},
-            "request": json.loads(raw) if raw else None,
-            "status": status,
-            "response": body,
-        }
-        # Recorded before answering: once the client has its answer, the test may read the record.
-        with self.server.lock, open(self.server.options.record, "a") as out:
-            out.write(json.dumps(record) + "\n")
-        self.send_response(status)
-        self.send_header("content-type", kind)
-        self.send_header("content-length", str(len(payload)))
-        self.send_header("request-id", f"req_standin_{n}")
-        self.end_headers()
-        if not head:
-            self.wfile.write(payload)
+        self.server.record(
+            {
+                "n": n,
+                "t": arrived,
+                "method": self.command,
+                "path": self.path,
+                "headers": {k: self.headers[k] for k in RECORDED_HEADERS if k in self.headers},
+                "request": json.loads(raw) if raw else None,
+                "status": status,
+                "response": body,
+            }
+        )
+        self.send(status, kind, payload, {"request-id": f"req_standin_{n}"})
 
     def answer(self, raw: bytes, n: int) -> tuple[int, Any, bytes, str]:
         path = urlsplit(self.path).path
@@ -233,23 +216,10 @@ def error(status: int, kind: str, message: str) -> tuple[int, Any, bytes, str]:
     return status, body, json.dumps(body).encode(), "application/json"
 
 
-class AnthropicServer(ThreadingHTTPServer):
-    def __init__(self, options: argparse.Namespace) -> None:
-        super().__init__(("127.0.0.1", 0), Handler)
-        self.options = options
-        self.lock = threading.Lock()
-        self.count = 0
-
-
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--record", required=True)
+    parser = arguments()
     parser.add_argument("--script", choices=["designer", "silent"], default="designer")
-    options = parser.parse_args()
-    server = AnthropicServer(options)
-    print(f"PORT {server.server_address[1]}", flush=True)
-    sys.stdout.close()
-    server.serve_forever()
+    serve(Handler, parser)
 
 
 if __name__ == "__main__":

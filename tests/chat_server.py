@@ -17,13 +17,11 @@ answer in prose instead, which the loop's tests then see as a round without a co
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
+
+from standin_http import StandInHandler, arguments, serve
 
 CANDIDATE = """import numpy as np
 
@@ -109,40 +107,24 @@ def designer(messages: list[dict[str, Any]], mistakes: list[str], dawdle: bool, 
     return prose("the round is committed")
 
 
-class Handler(BaseHTTPRequestHandler):
-    server: ChatServer
-
-    def log_message(self, format: str, *args: Any) -> None:  # keep the test output quiet
-        pass
-
+class Handler(StandInHandler):
     def do_POST(self) -> None:
-        length = int(self.headers.get("content-length", 0))
-        raw = self.rfile.read(length)
-        with self.server.lock:
-            self.server.count += 1
-            n = self.server.count
+        raw = self.body()
+        n = self.server.number()
         arrived = time.monotonic()
         status, headers, body = self.answer(raw, n)
-        record = {
-            "n": n,
-            "t": arrived,
-            "path": self.path,
-            "authorization": self.headers.get("authorization"),
-            "request": json.loads(raw) if raw else None,
-            "status": status,
-            "response": body,
-        }
-        # Recorded before answering: once the client has its answer, the test may read the record.
-        with self.server.lock, open(self.server.options.record, "a") as out:
-            out.write(json.dumps(record) + "\n")
-        payload = json.dumps(body).encode()
-        self.send_response(status)
-        self.send_header("content-type", "application/json")
-        self.send_header("content-length", str(len(payload)))
-        for key, value in headers.items():
-            self.send_header(key, value)
-        self.end_headers()
-        self.wfile.write(payload)
+        self.server.record(
+            {
+                "n": n,
+                "t": arrived,
+                "path": self.path,
+                "authorization": self.headers.get("authorization"),
+                "request": json.loads(raw) if raw else None,
+                "status": status,
+                "response": body,
+            }
+        )
+        self.send(status, "application/json", json.dumps(body).encode(), headers)
 
     def answer(self, raw: bytes, n: int) -> tuple[int, dict[str, str], dict[str, Any]]:
         options = self.server.options
@@ -200,33 +182,20 @@ def error_body(message: str, kind: str, code: str | None) -> dict[str, Any]:
     return {"error": {"message": message, "type": kind, "param": None, "code": code}}
 
 
-class ChatServer(ThreadingHTTPServer):
-    def __init__(self, options: argparse.Namespace) -> None:
-        super().__init__(("127.0.0.1", 0), Handler)
-        self.options = options
-        self.lock = threading.Lock()
-        self.count = 0
-
-
 def parse_failure(text: str) -> tuple[int, str | None]:
     code, _, after = text.partition(":")
     return int(code), after or None
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--record", required=True)
+    parser = arguments()
     parser.add_argument("--script", choices=["designer", "silent"], default="designer")
     parser.add_argument("--mistakes", type=lambda s: [m for m in s.split(",") if m], default=[])
     parser.add_argument("--dawdle", action="store_true")
     parser.add_argument("--fail", type=lambda s: [parse_failure(f) for f in s.split(",")], default=[])
     parser.add_argument("--fail-all", type=parse_failure)
     parser.add_argument("--no-usage", action="store_true", help="leave usage out, as some servers do")
-    options = parser.parse_args()
-    server = ChatServer(options)
-    print(f"PORT {server.server_address[1]}", flush=True)
-    sys.stdout.close()
-    server.serve_forever()
+    serve(Handler, parser)
 
 
 if __name__ == "__main__":

@@ -18,17 +18,14 @@ prose at once, which the host then records as a round without a commit.
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
-import sys
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import urlsplit
 
 from chat_server import CANDIDATE
+from standin_http import StandInHandler, arguments, serve
 
 PREFIX = "mcp_arbo_"
 PROSE = "I would shape the reward on the distance to the target."
@@ -156,23 +153,18 @@ def error_body(code: int, message: str) -> dict[str, Any]:
     return {"error": {"code": code, "message": message, "status": status}}
 
 
-class Handler(BaseHTTPRequestHandler):
-    server: GeminiServer
+class Handler(StandInHandler):
     protocol_version = "HTTP/1.1"  # the SDK keeps its connection alive between turns
 
-    def log_message(self, format: str, *args: Any) -> None:  # keep the test output quiet
-        pass
-
     def do_GET(self) -> None:
-        self.respond(b"")
+        self.respond()
 
     def do_POST(self) -> None:
-        self.respond(self.rfile.read(int(self.headers.get("content-length", 0))))
+        self.respond()
 
-    def respond(self, raw: bytes) -> None:
-        with self.server.lock:
-            self.server.count += 1
-            n = self.server.count
+    def respond(self) -> None:
+        raw = self.body()
+        n = self.server.number()
         arrived = time.monotonic()
         url = urlsplit(self.path)
         route = ROUTE.match(url.path) if self.command == "POST" else None
@@ -188,51 +180,29 @@ class Handler(BaseHTTPRequestHandler):
         except (KeyError, ValueError, TypeError) as e:
             # A request the script cannot read: a 400, which the CLI does not retry, names the cause.
             status, body = 400, error_body(400, f"the stand-in could not read this request: {e!r}")
-        record = {
-            "n": n,
-            "t": arrived,
-            "method": self.command,
-            "path": self.path,
-            "api_key": self.headers.get("x-goog-api-key"),
-            "user_agent": self.headers.get("user-agent"),
-            "request": json.loads(raw) if raw else None,
-            "status": status,
-            "response": body,
-            "chunks": chunks,
-        }
-        # Recorded before answering: once the client has its answer, the test may read the record.
-        with self.server.lock, open(self.server.options.record, "a") as out:
-            out.write(json.dumps(record) + "\n")
+        self.server.record(
+            {
+                "n": n,
+                "t": arrived,
+                "method": self.command,
+                "path": self.path,
+                "api_key": self.headers.get("x-goog-api-key"),
+                "user_agent": self.headers.get("user-agent"),
+                "request": json.loads(raw) if raw else None,
+                "status": status,
+                "response": body,
+                "chunks": chunks,
+            }
+        )
         if chunks is None:
             self.send(status, "application/json", json.dumps(body).encode())
         else:
             events = "".join(f"data: {json.dumps(chunk)}\r\n\r\n" for chunk in chunks)
             self.send(status, "text/event-stream", events.encode())
 
-    def send(self, status: int, content_type: str, payload: bytes) -> None:
-        self.send_response(status)
-        self.send_header("content-type", content_type)
-        self.send_header("content-length", str(len(payload)))
-        self.end_headers()
-        self.wfile.write(payload)
-
-
-class GeminiServer(ThreadingHTTPServer):
-    def __init__(self, options: argparse.Namespace) -> None:
-        super().__init__(("127.0.0.1", 0), Handler)
-        self.options = options
-        self.lock = threading.Lock()
-        self.count = 0
-
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--record", required=True)
-    options = parser.parse_args()
-    server = GeminiServer(options)
-    print(f"PORT {server.server_address[1]}", flush=True)
-    sys.stdout.close()
-    server.serve_forever()
+    serve(Handler, arguments())
 
 
 if __name__ == "__main__":

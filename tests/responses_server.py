@@ -22,11 +22,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-import threading
 import time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
+
+from standin_http import StandInHandler, StandInServer, arguments, serve
 
 CANDIDATE = """import numpy as np
 
@@ -213,22 +212,18 @@ def sse(event: dict[str, Any]) -> bytes:
     return f"event: {event['type']}\ndata: {json.dumps(event)}\n\n".encode()
 
 
-class Handler(BaseHTTPRequestHandler):
+class Handler(StandInHandler):
     server: ResponsesServer
 
-    def log_message(self, format: str, *args: Any) -> None:  # keep the test output quiet
-        pass
-
     def do_GET(self) -> None:
-        self.handle_request(b"")
+        self.handle_request()
 
     def do_POST(self) -> None:
-        self.handle_request(self.rfile.read(int(self.headers.get("content-length", 0))))
+        self.handle_request()
 
-    def handle_request(self, raw: bytes) -> None:
-        with self.server.lock:
-            self.server.count += 1
-            n = self.server.count
+    def handle_request(self) -> None:
+        raw = self.body()
+        n = self.server.number()
         record: dict[str, Any] = {
             "n": n,
             "t": time.monotonic(),
@@ -245,23 +240,14 @@ class Handler(BaseHTTPRequestHandler):
                 self.server.previous[key] = raw
             spent = usage(raw, previous, items)
             record.update(request=request, status=200, step=step, output=items, usage=spent)
-            self.write_record(record)
+            self.server.record(record)
             self.stream(n, request, items, spent)
             return
         # Anything else Codex asks for is recorded and refused, so a test sees what it was.
         record.update(request=raw.decode(errors="replace") or None, status=404)
-        self.write_record(record)
-        body = json.dumps({"error": {"message": f"no route {self.command} {self.path}"}}).encode()
-        self.send_response(404)
-        self.send_header("content-type", "application/json")
-        self.send_header("content-length", str(len(body)))
-        self.end_headers()
-        self.wfile.write(body)
-
-    def write_record(self, record: dict[str, Any]) -> None:
-        # Recorded before answering: once the client has its answer, the test may read the record.
-        with self.server.lock, open(self.server.options.record, "a") as out:
-            out.write(json.dumps(record) + "\n")
+        self.server.record(record)
+        body = {"error": {"message": f"no route {self.command} {self.path}"}}
+        self.send(404, "application/json", json.dumps(body).encode())
 
     def stream(self, n: int, request: dict[str, Any], items: list[dict[str, Any]], spent: dict) -> None:
         response = {"id": f"resp_{n}", "object": "response", "model": request.get("model"), "output": []}
@@ -271,32 +257,18 @@ class Handler(BaseHTTPRequestHandler):
             events.append({"type": "response.output_item.done", "output_index": index, "item": item})
         done = {**response, "status": "completed", "output": items, "usage": spent}
         events.append({"type": "response.completed", "response": done})
-        payload = b"".join(sse(e) for e in events)
-        self.send_response(200)
-        self.send_header("content-type", "text/event-stream")
-        self.send_header("content-length", str(len(payload)))
-        self.end_headers()
-        self.wfile.write(payload)
+        self.send(200, "text/event-stream", b"".join(sse(e) for e in events))
 
 
-class ResponsesServer(ThreadingHTTPServer):
-    def __init__(self, options: argparse.Namespace) -> None:
-        super().__init__(("127.0.0.1", 0), Handler)
-        self.options = options
-        self.lock = threading.Lock()
-        self.count = 0
+class ResponsesServer(StandInServer):
+    def __init__(self, handler: type[StandInHandler], options: argparse.Namespace) -> None:
+        super().__init__(handler, options)
         self.previous: dict[str, bytes] = {}
         """The last request body of each conversation (prompt_cache_key), for the cached count."""
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--record", required=True)
-    options = parser.parse_args()
-    server = ResponsesServer(options)
-    print(f"PORT {server.server_address[1]}", flush=True)
-    sys.stdout.close()
-    server.serve_forever()
+    serve(Handler, arguments(), ResponsesServer)
 
 
 if __name__ == "__main__":
