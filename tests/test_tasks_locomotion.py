@@ -92,8 +92,27 @@ def test_an_ant_that_stands_still_scores_minus_its_commands_speed():
     envs = [ant.make_env() for _ in seeds]
     speeds = [ant.command_speed(env.reset(seed=s)[0][27:30]) for env, s in zip(envs, seeds, strict=True)]
     score = ant.tracking_score(lambda obs: np.zeros((len(obs), 8)), seeds)
-    # A torque-free ant settles on its legs within a few steps and then does not move.
+    # An ant holding its servos at the middle of their ranges settles on its legs and does not move.
     assert score == pytest.approx(-np.mean(speeds), abs=0.02)
+
+
+def test_the_ant_servos_hold_the_joint_angles_its_action_maps_onto_the_joint_ranges():
+    env = ant.make_env()
+    env.reset(seed=0)
+    model, data = env.unwrapped.model, env.unwrapped.data
+    action = np.random.default_rng(0).uniform(-0.8, 0.8, size=8)
+    for _ in range(40):
+        _, _, terminated, _, info = env.step(action)
+        assert not terminated
+    state, _ = unpack(ant.STATE_FIELDS, (8,), info[STATE_KEY])
+    for i, a in enumerate(action):  # the action is in actuator order, the state's joints in model order
+        joint = model.actuator_trnid[i, 0]
+        low, high = model.jnt_range[joint]
+        target = low + (a + 1) / 2 * (high - low)
+        assert data.qpos[model.jnt_qposadr[joint]] == pytest.approx(target, abs=0.02)
+    # Holding a pose under the ant's weight takes little of the torque the servos have.
+    assert np.all(np.abs(state["joint_torque"]) < 0.1 * ant.TORQUE_LIMIT)
+    assert np.array_equal(state["joint_pos"], data.qpos[7:15])
 
 
 COMMANDS = [

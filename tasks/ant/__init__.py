@@ -17,8 +17,8 @@ _DESCRIPTION = """\
 A four-legged robot (MuJoCo's Ant: a ball-shaped torso with four two-jointed legs) stands on {ground}.
 Each episode it receives one velocity command, kept for the whole 20 s episode: a forward and a sideways
 speed in its own heading frame and a turning rate, drawn from [0, 1] m/s, [-0.5, 0.5] m/s and
-[-0.5, 0.5] rad/s. It sees the command and its own measured velocity, and commands a torque at each of
-its eight joints. Design the reward that teaches it to move as commanded without falling: the trained
+[-0.5, 0.5] rad/s. It sees the command and its own measured velocity, and sets a target angle for each
+of its eight joints, which position servos follow. Design the reward that teaches it to move as commanded without falling: the trained
 policy is judged only by how closely its velocity follows the command over held-out episodes, and a
 fall (the torso below 0.2 m or above 1.0 m) is billed the command's speed for every step it cuts off."""
 
@@ -30,12 +30,16 @@ _GROUNDS = {
     ),
 }
 
-# rl-baselines3-zoo, hyperparams/ppo.yml: Ant-v4 uses the MuJoCo defaults (normalize: true, 1e6 steps),
-# i.e. SB3's PPO defaults, written out here so the configuration is read in one place.
-RL_ZOO_ANT_PPO = {
-    "n_steps": 2048,
-    "batch_size": 64,
-    "n_epochs": 10,
+# rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true) laid out
+# the way Isaac Lab's rsl_rl PPO trains its legged robots: many envs stepped together, a few epochs over a
+# few large mini-batches (num_learning_epochs 5, num_mini_batches 4). A rollout stays the zoo's 2,048
+# steps (16 envs x 128). Measured here: this layout runs 3.2x the steps per second of one env with
+# batch 64 and 10 epochs, and with it the servo ant walked (-0.25 at 700k steps) where one env reached
+# -0.56 at 300k.
+ANT_PPO = {
+    "n_steps": 128,
+    "batch_size": 512,
+    "n_epochs": 5,
     "learning_rate": 3e-4,
     "gamma": 0.99,
     "gae_lambda": 0.95,
@@ -44,12 +48,12 @@ RL_ZOO_ANT_PPO = {
     "vf_coef": 0.5,
     "max_grad_norm": 0.5,
 }
+ANT_ENVS = 16
 # The policy settings of rl-baselines3-zoo's tuned MuJoCo entries (hyperparams/ppo.yml: Hopper-v4,
-# HalfCheetah-v4, Humanoid-v4). With SB3's default (std 1 actions, 64x64 tanh) the ant kept jumping
-# out of its healthy range: measured here, the metric fell from -1.53 at 61k steps to -2.50 at 121k,
-# both worse than the untrained policy's -0.71.
-RL_ZOO_MUJOCO_POLICY = {
-    "log_std_init": -2,
+# HalfCheetah-v4, Humanoid-v4), except the initial action noise: log_std_init -1 (std 0.37 of the
+# [-1, 1] joint-target range) in place of -2, so the servo targets explore more than 0.14 of it.
+ANT_POLICY = {
+    "log_std_init": -1,
     "ortho_init": False,
     "activation_fn": "relu",
     "net_arch": {"pi": [256, 256], "vf": [256, 256]},
@@ -100,13 +104,15 @@ class _AntTask:
                 episodes=self.profiles["standard"].eval_episodes,
                 seed_base=1_000_000,
             ),
-            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
+            # TrainingConfig's defaults: SB3 PPO, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                hyperparameters=RL_ZOO_ANT_PPO,
-                policy_kwargs=RL_ZOO_MUJOCO_POLICY,
+                n_envs=ANT_ENVS,
+                hyperparameters=ANT_PPO,
+                policy_kwargs=ANT_POLICY,
                 source=(
-                    "rl-baselines3-zoo hyperparams/ppo.yml: Ant-v4 (the MuJoCo defaults: SB3 PPO, "
-                    "normalize: true) with the policy_kwargs of its tuned Hopper/HalfCheetah/Humanoid entries"
+                    "rl-baselines3-zoo hyperparams/ppo.yml: Ant-v4 (SB3 PPO, normalize: true) and the "
+                    "policy_kwargs of its tuned Hopper/HalfCheetah/Humanoid entries, in Isaac Lab's rsl_rl "
+                    "layout (16 envs, 5 epochs, 4 mini-batches per rollout); log_std_init -1 (measured)"
                 ),
             ),
             profiles=self.profiles,
@@ -125,24 +131,20 @@ class _AntTask:
         return velocity_arrows(env.unwrapped.data, env.command)
 
 
-# Not done: at the standard budget the reference reward does not beat the untrained policy. Measured
-# here (benchmarks/locomotion_table.py --task ant_flat, seed 0): the trained ant learns to stand still,
-# -0.706 at its best checkpoint against the untrained policy's -0.715; Isaac Lab's lighter alive bonus
-# and action cost, more policy noise, and 1M steps did not change that (README, "Locomotion"). A
-# standard candidate takes 11.7 min on a core of its own. The profile is kept so searches and tests run.
+# Standard budget: 1M steps, the first point where the tracking curve flattened in the measurements
+# (README, "Locomotion"). The profile's `seconds` is measured through the oracle on a core of its own.
 class AntFlatTask(_AntTask):
     terrain = "flat"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.7 * 60),
+        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20),
     }
 
 
-# Shares ant_flat's configuration, and is not done for the same reason: measured here, -0.711 at its
-# best checkpoint against the untrained policy's -0.718 (it stands); 11.1 min per candidate on a core.
+# Shares ant_flat's configuration and budget.
 class AntRoughTask(_AntTask):
     terrain = "rough"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.1 * 60),
+        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20),
     }

@@ -7,6 +7,13 @@ reward function alone decides what the policy is paid for. Two tasks share this 
   drawn uniformly from {0, 0.02, 0.04, 0.06, 0.08} m with numpy.random.default_rng(5), linear in
   between, covering x, y in [-30, 30] m. The policy is blind to it (it sees no height map).
 
+The policy commands joint angles, not torques, as Isaac Lab's legged robots do: Ant-v5's eight motors
+are replaced by position servos (tasks/ant/model.py). Each servo applies
+    torque = SERVO_KP * (target - angle) - SERVO_KV * angular velocity,  clipped to +-TORQUE_LIMIT,
+at every 0.01 s physics step, where the target is the action mapped linearly from [-1, 1] onto the
+joint's range (action 0 is the middle of the range: hips straight, ankles at 50 degrees). The torque
+limit is Ant-v5's motor gear, so the servos are no stronger than the motors they replace.
+
 Each episode draws one command and keeps it for the whole episode: forward speed vx, sideways speed vy
 (both in the heading frame: x along the torso's heading projected on the ground, y to its left, z up)
 and yaw rate wz (counter-clockwise seen from above), each uniform in COMMAND_LOW..COMMAND_HIGH. An
@@ -59,6 +66,12 @@ ERROR_CAP = 5.0
 MAX_COMMAND_SPEED = float(np.hypot(1.0, 0.5) + YAW_LEVER * 0.5)
 METRIC_RANGE = (-(ERROR_CAP + MAX_COMMAND_SPEED), 0.0)
 HEALTHY_Z = (0.2, 1.0)
+SERVO_KP = 200.0
+"""Servo stiffness, torque units per rad."""
+SERVO_KV = 10.0
+"""Servo damping, torque units per rad/s."""
+TORQUE_LIMIT = 150.0
+"""Largest servo torque, in MuJoCo torque units (Ant-v5's motors: ctrl 1 x gear 150)."""
 
 STATE_FIELDS = (
     StateField(
@@ -132,6 +145,14 @@ STATE_FIELDS = (
         description="Joint angular velocities after the step.",
     ),
     StateField(
+        name="joint_torque",
+        shape=(8,),
+        frame="joint space, same order as joint_pos",
+        unit="MuJoCo torque units (at most TORQUE_LIMIT = 150 in magnitude)",
+        description="Torque the servos applied at the last physics step of the action; Ant-v5's "
+        "control cost is 0.5 * sum((joint_torque / 150)^2).",
+    ),
+    StateField(
         name="foot_contact_force",
         shape=(4,),
         frame="legs [front left, front right, back left, back right]",
@@ -142,7 +163,7 @@ STATE_FIELDS = (
         name="prev_action",
         shape=(8,),
         frame="actuator space, same order as the action",
-        unit="1 (normalised torque)",
+        unit="1 (normalised joint target)",
         description="The action of the previous step; zeros at the first step of an episode.",
     ),
     StateField(
@@ -169,9 +190,11 @@ STATE_FIELDS = (
 )
 
 ACTION_DOC = (
-    "action: shape (8,), the normalised torque of the motors [hip_4, ankle_4, hip_1, ankle_1, hip_2, "
-    "ankle_2, hip_3, ankle_3] in [-1, 1] (gear 150); out-of-range actions are clipped before the step. "
-    "Legs 1..4 are front left, front right, back left, back right."
+    "action: shape (8,), the target angles of the servos [hip_4, ankle_4, hip_1, ankle_1, hip_2, "
+    "ankle_2, hip_3, ankle_3], each in [-1, 1] mapped linearly onto its joint's range, -1 its low end "
+    "and 1 its high end (hips -30..30 deg, ankles 1 and 4 30..70 deg, ankles 2 and 3 -70..-30 deg); "
+    "out-of-range actions are clipped before the step. Legs 1..4 are front left, front right, back "
+    "left, back right."
 )
 
 _SIZE = vector_size(STATE_FIELDS, (8,))
@@ -190,9 +213,10 @@ def _to_heading(vx: float, vy: float, heading: float) -> tuple[float, float]:
 
 
 class RewardlessAnt(gym.Wrapper):
-    """Ant-v5 that returns reward 0, samples a command per episode, appends it (and the measured planar
-    velocity) to the observation and writes the state of STATE_FIELDS, packed with the action, into
-    info["arbo_state"] straight from MuJoCo's data."""
+    """Ant-v5 on the servo model that returns reward 0, takes actions in [-1, 1] as joint targets,
+    samples a command per episode, appends it (and the measured planar velocity) to the observation and
+    writes the state of STATE_FIELDS, packed with the action, into info["arbo_state"] straight from
+    MuJoCo's data."""
 
     def __init__(self, env: gym.Env, heights: np.ndarray | None):
         super().__init__(env)
@@ -206,6 +230,9 @@ class RewardlessAnt(gym.Wrapper):
         self._prev_action = np.zeros(8)
         self._pos = np.zeros(3)
         self._yaw = 0.0
+        # The servos' target ranges are the joints' ranges (the model's ctrlrange, in radians).
+        self._target_low, self._target_high = base.model.actuator_ctrlrange.T.copy()
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (8,), np.float32)
         low = np.concatenate([env.observation_space.low, np.full(6, -np.inf)])
         self.observation_space = gym.spaces.Box(low, -low, dtype=np.float64)
 
@@ -231,7 +258,8 @@ class RewardlessAnt(gym.Wrapper):
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
-        obs, _, terminated, truncated, _ = self.env.step(action)
+        target = self._target_low + (action + 1.0) / 2.0 * (self._target_high - self._target_low)
+        obs, _, terminated, truncated, _ = self.env.step(target)
         data, at = self._data, _AT
         self._step += 1
         yaw = _heading(data.qpos[3:7])
@@ -250,6 +278,7 @@ class RewardlessAnt(gym.Wrapper):
         vector[at["ground_height"]] = self._ground(data.qpos[0], data.qpos[1])
         vector[at["joint_pos"]] = data.qpos[7:15]
         vector[at["joint_vel"]] = data.qvel[6:14]
+        vector[at["joint_torque"]] = data.qfrc_actuator[6:14]
         vector[at["foot_contact_force"]] = np.linalg.norm(data.cfrc_ext[self._feet, 3:], axis=1)
         vector[at["prev_action"]] = self._prev_action
         vector[at["fell"]] = float(terminated)
@@ -262,16 +291,16 @@ class RewardlessAnt(gym.Wrapper):
 
 
 def make_env(terrain: str = "flat") -> gym.Env:
-    """The rewardless ant on `terrain` ("flat" or "rough")."""
-    kwargs = {"include_cfrc_ext_in_observation": False, "max_episode_steps": EPISODE_STEPS}
+    """The rewardless servo ant on `terrain` ("flat" or "rough")."""
+    from tasks.ant.model import model_file
+
+    xml = model_file(terrain, SERVO_KP, SERVO_KV, TORQUE_LIMIT)
+    kwargs = {"xml_file": xml, "include_cfrc_ext_in_observation": False, "max_episode_steps": EPISODE_STEPS}
     heights = None
     if terrain == "rough":
-        from tasks.ant.terrain import rough_model_file, terrain_heights
+        from tasks.ant.terrain import terrain_heights
 
-        kwargs["xml_file"] = rough_model_file()
         heights = terrain_heights()
-    elif terrain != "flat":
-        raise ValueError(f"terrain must be 'flat' or 'rough', got {terrain!r}")
     return RewardlessAnt(gym.make("Ant-v5", **kwargs), heights)
 
 

@@ -1,16 +1,8 @@
-"""The rough ground of `ant_rough`: gymnasium's Ant model with its floor plane replaced by a heightfield.
-
-The heights come from a fixed seed, so every process (learner, scorer, a reader of env.py) builds the
-same ground. MuJoCo needs the model as a file for gymnasium's MujocoEnv, so the edited XML is written
-once per process into the temp directory under a name that carries the hash of its content.
-"""
+"""The rough ground of `ant_rough`: a heightfield in place of the Ant model's floor plane (tasks/ant/model.py
+puts it in). The heights come from a fixed seed, so every process (learner, scorer, a reader of env.py)
+builds the same ground."""
 
 from __future__ import annotations
-
-import hashlib
-import os
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -52,39 +44,3 @@ def height_at(heights: np.ndarray, x: float, y: float) -> float:
     if fc >= fr:
         return float(z00 + (z01 - z00) * fc + (z11 - z01) * fr)
     return float(z00 + (z10 - z00) * fr + (z11 - z10) * fc)
-
-
-def _rough_xml() -> str:
-    import gymnasium
-
-    source = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets" / "ant.xml"
-    xml = source.read_text()
-    floor = next(line for line in xml.splitlines() if 'name="floor"' in line)
-    heights = terrain_heights()
-    # MuJoCo reads the XML's elevation rows from +y down to -y; heights[0] is the row at y = -half size.
-    elevation = " ".join(f"{h / TERRAIN_MAX_HEIGHT:.3g}" for h in np.flipud(heights).ravel())
-    hfield = (
-        f'<hfield name="terrain" nrow="{TERRAIN_CELLS}" ncol="{TERRAIN_CELLS}" '
-        f'size="{TERRAIN_HALF_SIZE} {TERRAIN_HALF_SIZE} {TERRAIN_MAX_HEIGHT} 0.1" elevation="{elevation}"/>'
-    )
-    ground = (
-        '<geom conaffinity="1" condim="3" material="MatPlane" name="floor" pos="0 0 0" '
-        'rgba="0.8 0.9 0.8 1" type="hfield" hfield="terrain"/>'
-    )
-    if xml.count("</asset>") != 1 or floor not in xml:
-        raise RuntimeError(f"{source} no longer has the layout the rough terrain edit expects")
-    return xml.replace("</asset>", f"  {hfield}\n  </asset>").replace(floor.strip(), ground)
-
-
-def rough_model_file() -> str:
-    """Path of the Ant model on rough ground (written on first use in this process's temp dir)."""
-    xml = _rough_xml()
-    digest = hashlib.sha256(xml.encode()).hexdigest()[:16]
-    path = Path(tempfile.gettempdir()) / f"arbo-ant-rough-{digest}.xml"
-    if not path.exists():
-        # Another process may write the same file at the same time: write aside, then rename.
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".xml")
-        with os.fdopen(fd, "w") as f:
-            f.write(xml)
-        os.replace(tmp, path)
-    return str(path)
