@@ -33,7 +33,7 @@ def untrained_score(task_id: str, profile: str, seed: int) -> float:
     torch.set_num_threads(1)
     task = tasks.make(task_id)
     spec = task.spec
-    model, env = build_model(spec.training, DummyVecEnv([task.make_env]), seed)
+    model, env = build_model(spec.training, DummyVecEnv([task.make_env] * spec.training.n_envs), seed)
     size = env.observation_space.shape
     checkpoint = {
         "policy": model.policy.state_dict(),

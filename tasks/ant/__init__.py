@@ -131,20 +131,23 @@ class _AntTask:
         return velocity_arrows(env.unwrapped.data, env.command)
 
 
-# Standard budget: 1M steps, the first point where the tracking curve flattened in the measurements
-# (README, "Locomotion"). The profile's `seconds` is measured through the oracle on a core of its own.
+# Standard budget: 1M steps, where the tracking curve had flattened in the measurements (README,
+# "Locomotion": -0.255 at its best checkpoint against the untrained policy's -0.710). `seconds` was
+# measured through the oracle on a core of its own.
 class AntFlatTask(_AntTask):
     terrain = "flat"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20),
+        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=7.5 * 60),
     }
 
 
-# Shares ant_flat's configuration and budget.
+# Shares ant_flat's configuration and standard budget. Blind on the bumps it learns more slowly and is
+# still improving at 1M steps, so a `long` profile of 2M steps is there for searches that can pay for it.
 class AntRoughTask(_AntTask):
     terrain = "rough"
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
-        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20),
+        "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=9.9 * 60),
+        "long": BudgetProfile(timesteps=2_000_000, checkpoints=10, eval_episodes=20),
     }
