@@ -136,3 +136,22 @@ def success_rate_metric(aggregation: str, episodes: int = 100) -> MetricSpec:
         episodes=episodes,
         seed_base=HELD_OUT_SEED_BASE,
     )
+
+
+WIDE_PPO_ENVS = 16
+WIDE_PPO = {
+    "n_steps": 128,
+    "batch_size": 512,
+    "n_epochs": 5,
+    "learning_rate": 3e-4,
+    "gamma": 0.99,
+    "gae_lambda": 0.95,
+    "clip_range": 0.2,
+    "ent_coef": 0.0,
+    "vf_coef": 0.5,
+    "max_grad_norm": 0.5,
+}
+"""SB3's PPO defaults (rl-baselines3-zoo's MuJoCo defaults) laid out the way Isaac Lab's rsl_rl PPO trains:
+WIDE_PPO_ENVS envs stepped together, a few epochs over a few large mini-batches (Isaac Lab:
+num_learning_epochs 5, num_mini_batches 4). A rollout stays SB3's 2,048 steps (16 envs x 128). Measured
+here, it runs 3.2x the Ant's steps per second of one env with batch 64 and 10 epochs (README, "Locomotion")."""

@@ -11,7 +11,7 @@ import numpy as np
 
 from tasks.base import Policy
 from tasks.rollout import Marker
-from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
 
 _DESCRIPTION = """\
 A four-legged robot (MuJoCo's Ant: a ball-shaped torso with four two-jointed legs) stands on {ground}.
@@ -30,25 +30,9 @@ _GROUNDS = {
     ),
 }
 
-# rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true) laid out
-# the way Isaac Lab's rsl_rl PPO trains its legged robots: many envs stepped together, a few epochs over a
-# few large mini-batches (num_learning_epochs 5, num_mini_batches 4). A rollout stays the zoo's 2,048
-# steps (16 envs x 128). Measured here: this layout runs 3.2x the steps per second of one env with
-# batch 64 and 10 epochs, and with it the servo ant walked (-0.25 at 700k steps) where one env reached
-# -0.56 at 300k.
-ANT_PPO = {
-    "n_steps": 128,
-    "batch_size": 512,
-    "n_epochs": 5,
-    "learning_rate": 3e-4,
-    "gamma": 0.99,
-    "gae_lambda": 0.95,
-    "clip_range": 0.2,
-    "ent_coef": 0.0,
-    "vf_coef": 0.5,
-    "max_grad_norm": 0.5,
-}
-ANT_ENVS = 16
+# rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true) in the wide
+# layout of tasks.spec.WIDE_PPO. Measured here: with it the servo ant walked (-0.23 at 1M steps) where
+# one env with batch 64 reached -0.56 at 300k, and it runs 3.2x the steps per second.
 # The policy settings of rl-baselines3-zoo's tuned MuJoCo entries (hyperparams/ppo.yml: Hopper-v4,
 # HalfCheetah-v4, Humanoid-v4), except the initial action noise: log_std_init -1 (std 0.37 of the
 # [-1, 1] joint-target range) in place of -2, so the servo targets explore more than 0.14 of it.
@@ -106,8 +90,8 @@ class _AntTask:
             ),
             # TrainingConfig's defaults: SB3 PPO, VecNormalize (the zoo's `normalize: true`).
             training=TrainingConfig(
-                n_envs=ANT_ENVS,
-                hyperparameters=ANT_PPO,
+                n_envs=WIDE_PPO_ENVS,
+                hyperparameters=WIDE_PPO,
                 policy_kwargs=ANT_POLICY,
                 source=(
                     "rl-baselines3-zoo hyperparams/ppo.yml: Ant-v4 (SB3 PPO, normalize: true) and the "

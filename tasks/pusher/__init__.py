@@ -6,7 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tasks.base import Policy
-from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
+from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
 
 DESCRIPTION = """\
 A seven-joint arm stands beside a table on which a small cylinder rests. Each episode the cylinder
@@ -15,10 +15,6 @@ starts at a random spot 17-36 cm from a fixed goal marker on the table, and the 
 at each of its seven joints. Only the hand can touch the cylinder, which slides and soon stops when no
 longer pushed. Design the reward that teaches this: the trained policy is judged only by whether the
 cylinder's centre ends the episode within 8 cm of the goal's centre (on the marker)."""
-
-# rl-baselines3-zoo has no Pusher entry; its ppo.yml gives MuJoCo tasks without a tuned entry the SB3
-# defaults with `normalize: true` (the `mujoco-defaults` anchor, Ant-v4).
-RL_ZOO_MUJOCO_DEFAULT_PPO: dict = {}
 
 
 class PusherTask:
@@ -39,16 +35,23 @@ class PusherTask:
                 "share of held-out episodes whose last step leaves the object's centre within "
                 f"{env.SUCCESS_DISTANCE} m of the goal in the table plane (deterministic policy)"
             ),
-            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
+            # rl-baselines3-zoo has no Pusher entry; its ppo.yml gives MuJoCo tasks without one SB3's PPO
+            # defaults with `normalize: true` (VecNormalize, TrainingConfig's default). Here in the wide
+            # layout: measured, 0.30 at its best checkpoint in 3.4 min per candidate at 1M steps, the
+            # score one env with batch 64 reached at 300k steps in 6.6 min.
             training=TrainingConfig(
-                hyperparameters=RL_ZOO_MUJOCO_DEFAULT_PPO,
-                source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (normalize: true, SB3 "
-                "PPO defaults); the zoo has no Pusher entry",
+                n_envs=WIDE_PPO_ENVS,
+                hyperparameters=WIDE_PPO,
+                source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (normalize: true, SB3 PPO "
+                "defaults; the zoo has no Pusher entry), in Isaac Lab's rsl_rl layout (16 envs, 5 epochs, "
+                "4 mini-batches per rollout)",
             ),
             profiles={
                 "quick": BudgetProfile(timesteps=4096, checkpoints=2, eval_episodes=10),
-                # seconds: 6.6 CPU min per candidate measured (benchmarks/task_table.py; README "Tasks").
-                "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=100, seconds=396),
+                # seconds: measured per candidate through the oracle (benchmarks/task_table.py; README "Tasks").
+                "standard": BudgetProfile(
+                    timesteps=1_000_000, checkpoints=10, eval_episodes=100, seconds=204
+                ),
             },
         )
 
