@@ -133,5 +133,5 @@ class AntRoughTask(_AntTask):
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
         "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=9.9 * 60),
-        "long": BudgetProfile(timesteps=2_000_000, checkpoints=10, eval_episodes=20),
+        "long": BudgetProfile(timesteps=2_000_000, checkpoints=10, eval_episodes=20, seconds=18.8 * 60),
     }
