@@ -18,9 +18,10 @@ A four-legged robot (MuJoCo's Ant: a ball-shaped torso with four two-jointed leg
 Each episode it receives one velocity command, kept for the whole 20 s episode: a forward and a sideways
 speed in its own heading frame and a turning rate, drawn from [0, 1] m/s, [-0.5, 0.5] m/s and
 [-0.5, 0.5] rad/s. It sees the command and its own measured velocity, and sets a target angle for each
-of its eight joints, which position servos follow. Design the reward that teaches it to move as commanded without falling: the trained
-policy is judged only by how closely its velocity follows the command over held-out episodes, and a
-fall (the torso below 0.2 m or above 1.0 m) is billed the command's speed for every step it cuts off."""
+of its eight joints, which position servos follow. Design the reward that teaches it to move as
+commanded without falling: the trained policy is judged only by how closely its velocity follows the
+command over held-out episodes, and a fall (the torso below 0.2 m or above 1.0 m) is billed the
+command's speed for every step it cuts off."""
 
 _GROUNDS = {
     "flat": "flat ground",
@@ -30,9 +31,6 @@ _GROUNDS = {
     ),
 }
 
-# rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true) in the wide
-# layout of tasks.spec.WIDE_PPO. Measured here: with it the servo ant walked (-0.23 at 1M steps) where
-# one env with batch 64 reached -0.56 at 300k, and it runs 3.2x the steps per second.
 # The policy settings of rl-baselines3-zoo's tuned MuJoCo entries (hyperparams/ppo.yml: Hopper-v4,
 # HalfCheetah-v4, Humanoid-v4), except the initial action noise: log_std_init -1 (std 0.37 of the
 # [-1, 1] joint-target range) in place of -2, so the servo targets explore more than 0.14 of it.
@@ -88,7 +86,10 @@ class _AntTask:
                 episodes=self.profiles["standard"].eval_episodes,
                 seed_base=1_000_000,
             ),
-            # TrainingConfig's defaults: SB3 PPO, VecNormalize (the zoo's `normalize: true`).
+            # rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true,
+            # so VecNormalize, TrainingConfig's default) in the wide layout of tasks.spec.WIDE_PPO. Measured
+            # here: the servo ant walked with it (-0.23 at 1M steps) where one env with batch 64 reached
+            # -0.56 at 300k, and it runs 3.2x the steps per second.
             training=TrainingConfig(
                 n_envs=WIDE_PPO_ENVS,
                 hyperparameters=WIDE_PPO,
