@@ -9,7 +9,7 @@ import numpy as np
 
 from tasks.base import Policy
 from tasks.rollout import Marker
-from tasks.spec import BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
 
 DESCRIPTION = """\
 A two-legged robot walks in a vertical plane (MuJoCo's Walker2d: a torso on two legs of thigh, shin and
@@ -18,20 +18,6 @@ from [0.5, 1.5] m/s; it sees the command and commands a torque at each of its si
 reward that teaches it to walk at the commanded speed without falling: the trained policy is judged only
 by how closely its forward speed follows the command over held-out episodes, and a fall (the torso
 below 0.8 m or pitched more than 1 rad) is billed the commanded speed for every step it cuts off."""
-
-# rl-baselines3-zoo, hyperparams/ppo.yml, entry for Walker2d-v4 (tuned with Optuna; normalize: true).
-RL_ZOO_WALKER2D_PPO = {
-    "n_steps": 512,
-    "batch_size": 32,
-    "gamma": 0.99,
-    "learning_rate": 5.05041e-05,
-    "ent_coef": 0.000585045,
-    "clip_range": 0.1,
-    "n_epochs": 20,
-    "gae_lambda": 0.95,
-    "max_grad_norm": 1.0,
-    "vf_coef": 0.871923,
-}
 
 
 class WalkerTrackTask:
@@ -42,11 +28,12 @@ class WalkerTrackTask:
 
         self._env = env
         profiles = {
-            "quick": BudgetProfile(timesteps=512, checkpoints=1, eval_episodes=2),
-            # Measured (benchmarks/locomotion_table.py --task walker_track, seed 0, 2 cores at load 10-20):
-            # reference -0.612 at its best checkpoint (270k) against the untrained policy's -2.171, a noisy
-            # curve; a steady gait at the commanded speed needs more (the zoo trains Walker2d for 1M steps).
-            "standard": BudgetProfile(timesteps=300_000, checkpoints=10, eval_episodes=20, seconds=11.3 * 60),
+            "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
+            # Measured (benchmarks/locomotion_table.py --task walker_track, seed 0): reference -0.316 at its
+            # best checkpoint (501k) against the untrained policy's -2.171; the zoo trains Walker2d for 1M.
+            "standard": BudgetProfile(
+                timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=6.4 * 60
+            ),
         }
         self.spec = TaskSpec(
             id="walker_track",
@@ -67,10 +54,16 @@ class WalkerTrackTask:
                 episodes=profiles["standard"].eval_episodes,
                 seed_base=1_000_000,
             ),
-            # TrainingConfig's defaults: SB3 PPO, one env, VecNormalize (the zoo's `normalize: true`).
+            # SB3's PPO defaults with VecNormalize (TrainingConfig's default; the zoo's `normalize: true`) in
+            # the wide layout of tasks.spec.WIDE_PPO. Measured here, it beat the zoo's tuned Walker2d-v4
+            # entry (one env, n_steps 512, batch 32, 20 epochs, lr 5e-5) at every count: -0.316 best and
+            # -0.545 final at 1M steps in 6.4 min, against -0.612 and -1.032 at 300k in 11.3 min.
             training=TrainingConfig(
-                hyperparameters=RL_ZOO_WALKER2D_PPO,
-                source="rl-baselines3-zoo hyperparams/ppo.yml, Walker2d-v4 (tuned, normalize: true)",
+                n_envs=WIDE_PPO_ENVS,
+                hyperparameters=WIDE_PPO,
+                source="rl-baselines3-zoo hyperparams/ppo.yml, MuJoCo defaults (SB3 PPO, normalize: true), in "
+                "Isaac Lab's rsl_rl layout (16 envs, 5 epochs, 4 mini-batches per rollout); measured better "
+                "here than the zoo's tuned Walker2d-v4 entry",
             ),
             profiles=profiles,
         )
