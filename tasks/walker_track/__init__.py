@@ -32,7 +32,7 @@ class WalkerTrackTask:
             # Measured (benchmarks/locomotion_table.py --task walker_track, seed 0): reference -0.316 at its
             # best checkpoint (501k) against the untrained policy's -2.171; the zoo trains Walker2d for 1M.
             "standard": BudgetProfile(
-                timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=6.4 * 60
+                timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=4.4 * 60
             ),
         }
         self.spec = TaskSpec(
@@ -57,7 +57,7 @@ class WalkerTrackTask:
             # SB3's PPO defaults with VecNormalize (TrainingConfig's default; the zoo's `normalize: true`) in
             # the wide layout of tasks.spec.WIDE_PPO. Measured here, it beat the zoo's tuned Walker2d-v4
             # entry (one env, n_steps 512, batch 32, 20 epochs, lr 5e-5) at every count: -0.316 best and
-            # -0.545 final at 1M steps in 6.4 min, against -0.612 and -1.032 at 300k in 11.3 min.
+            # -0.545 final at 1M steps in 4.4 min, against -0.612 and -1.032 at 300k in 11.3 min.
             training=TrainingConfig(
                 n_envs=WIDE_PPO_ENVS,
                 hyperparameters=WIDE_PPO,
