@@ -154,4 +154,4 @@ WIDE_PPO = {
 """SB3's PPO defaults (rl-baselines3-zoo's MuJoCo defaults) laid out the way Isaac Lab's rsl_rl PPO trains:
 WIDE_PPO_ENVS envs stepped together, a few epochs over a few large mini-batches (Isaac Lab:
 num_learning_epochs 5, num_mini_batches 4). A rollout stays SB3's 2,048 steps (16 envs x 128). Measured
-here, it runs 3.2x the Ant's steps per second of one env with batch 64 and 10 epochs (README, "Locomotion")."""
+here, it runs 3-4x the Ant's steps per second of one env with batch 64 and 10 epochs (README, "Locomotion")."""

@@ -89,7 +89,7 @@ class _AntTask:
             # rl-baselines3-zoo's Ant-v4 PPO (hyperparams/ppo.yml: the MuJoCo defaults, normalize: true,
             # so VecNormalize, TrainingConfig's default) in the wide layout of tasks.spec.WIDE_PPO. Measured
             # here: the servo ant walked with it (-0.23 at 1M steps) where one env with batch 64 reached
-            # -0.56 at 300k, and it runs 3.2x the steps per second.
+            # -0.56 at 300k, and it runs 3-4x the steps per second.
             training=TrainingConfig(
                 n_envs=WIDE_PPO_ENVS,
                 hyperparameters=WIDE_PPO,
