@@ -7,6 +7,7 @@ process into the temp directory, under a name that carries the hash of its conte
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -52,7 +53,11 @@ def _heightfield(xml: str) -> str:
     return xml.replace("</asset>", f"  {hfield}\n  </asset>").replace(floor.strip(), ground)
 
 
+@functools.cache
 def model_xml(ground: str, kp: float, kv: float, torque_limit: float) -> str:
+    """The edited model's XML, built once per process: the rough ground's 241 x 241 elevation text
+    takes most of the time a rough env takes to build, and every env (16 per learner, one per
+    held-out episode in the scorer) asks for it."""
     import gymnasium
 
     source = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets" / "ant.xml"
@@ -65,7 +70,7 @@ def model_xml(ground: str, kp: float, kv: float, torque_limit: float) -> str:
 
 
 def model_file(ground: str, kp: float, kv: float, torque_limit: float) -> str:
-    """Path of the edited model (written on first use in this process's temp dir)."""
+    """Path of the edited model (written on first use in this temp dir, and again if it went away)."""
     xml = model_xml(ground, kp, kv, torque_limit)
     digest = hashlib.sha256(xml.encode()).hexdigest()[:16]
     path = Path(tempfile.gettempdir()) / f"arbo-ant-{ground}-{digest}.xml"
