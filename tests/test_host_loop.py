@@ -10,11 +10,13 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
+import tasks
 from arbo_mcp.host.agents import sandbox
 from arbo_mcp.host.cli import main as arbo_main
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
@@ -228,30 +230,43 @@ def test_resume_after_sigkill_during_training_equals_an_uninterrupted_run(
     tmp_path: Path, git_agent_run: Path
 ):
     args = [*SEARCH, "--agent", f"{GIT_AGENT} 3", "--runs-dir", str(tmp_path), "--run-id", "crash"]
+    # The oracle's work folders land here (evaluate's mkdtemp), so the test can watch the checkpoints;
+    # outside tmp_path, whose folders the reward worker's unprivileged user cannot enter.
+    scratch = Path(tempfile.mkdtemp(prefix="arbo-test-crash-"))
+    scratch.chmod(0o711)
     host = subprocess.Popen(
         [*ARBO_RUN, *args],
         cwd=ROOT,
+        env={**os.environ, "TMPDIR": str(scratch)},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
     run = tmp_path / "crash"
+
+    def checkpoints() -> list[str]:
+        return sorted(p.name for p in scratch.glob("arbo-eval-*/checkpoints/step_*.pt"))
+
     deadline = time.monotonic() + 120
     try:
-        while not (run / "host" / "journal.jsonl").exists() or not any(
-            e["event"] == "commit_validated" for e in journal(run)
-        ):
-            assert time.monotonic() < deadline
+        # Round 1's learners are frozen once the first checkpoint is written: from then on nothing
+        # trains, however fast the machine, and the kill lands in the middle of training.
+        while not checkpoints():
+            assert time.monotonic() < deadline, "no learner wrote a checkpoint within 120 s"
             assert host.poll() is None
-            time.sleep(0.2)
-        while not processes_with("oracle.learner"):
-            assert time.monotonic() < deadline
-            time.sleep(0.2)
-        time.sleep(4)  # not a wait for a condition: the kill should land in the middle of training
-        assert processes_with("oracle.learner")
+            time.sleep(0.002)
+        learners = processes_with("oracle.learner")
+        for pid in learners:
+            os.kill(pid, signal.SIGSTOP)
+        # The profile's last checkpoint, written when training ends.
+        final = f"step_{tasks.make('reacher').spec.profile('quick').timesteps:09d}.pt"
+        assert learners, "the learners ended before the test could stop them"
+        assert checkpoints().count(final) < len(learners), "every learner had finished training"
+        assert not any(e["event"] == "evaluation_done" for e in journal(run))
     finally:
-        os.killpg(host.pid, signal.SIGKILL)
+        os.killpg(host.pid, signal.SIGKILL)  # the host and its learners, stopped ones included
         host.wait()
+        shutil.rmtree(scratch, ignore_errors=True)
     assert not any(e["event"] == "evaluation_done" for e in journal(run))
     done = arbo_run("--resume", str(run))
     assert done.returncode == 0, done.stderr

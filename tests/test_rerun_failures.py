@@ -69,6 +69,7 @@ def test_a_learner_sigkilled_mid_training_leaves_its_curves_so_far_and_the_failu
             240,
             "the learner's first segment",
             evaluation,
+            every=0.002,  # the kill must land in the other half of training, however fast the machine
         )
         (learner,) = [p for p in processes_with("oracle.learner") if _parent(p) == evaluation.pid]
         os.kill(learner, signal.SIGKILL)

@@ -33,13 +33,15 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(condition, seconds: float, what: str, proc: subprocess.Popen | None = None) -> None:
+def wait_for(
+    condition, seconds: float, what: str, proc: subprocess.Popen | None = None, every: float = 0.1
+) -> None:
     deadline = time.monotonic() + seconds
     while not condition():
         assert time.monotonic() < deadline, f"timed out waiting for {what}"
         if proc is not None:
             assert proc.poll() is None, f"the process ended while waiting for {what}"
-        time.sleep(0.1)
+        time.sleep(every)
 
 
 def listening(port: int) -> bool:
