@@ -18,9 +18,12 @@ from arbo_mcp.experiments.baselines import read as read_baseline
 from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.experiments.report import write_report
 from arbo_mcp.experiments.runner import measure
+from arbo_mcp.experiments.signing import write_reference_point
+from arbo_mcp.host.journal import Journal, ObservationPrepared
+from arbo_mcp.host.key import create_key
 from arbo_mcp.host.runconfig import RunConfig, write_run_toml
 from arbo_mcp.workspace import CandidateRecord, Observation, ObservationLog, RunLayout
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.workspace.observations import line_hash
 
 SHA = "a" * 40
 
@@ -39,11 +42,22 @@ def candidate(file: str, score: float | None, kind: str | None = None, duplicate
     }
 
 
-def make_run(root: Path, seed: int, rounds: list[list[dict]], agent: str = "scripted", tokens=None) -> Path:
+def make_run(
+    root: Path,
+    seed: int,
+    rounds: list[list[dict]],
+    agent: str = "scripted",
+    tokens=None,
+    task: str = "reacher",
+    model: str | None = None,
+) -> Path:
+    """A run directory as its host leaves it: run.toml, the key, and each observation line announced in
+    the signed journal before it is appended (as the host does)."""
     layout = RunLayout(root)
     layout.host.mkdir(parents=True)
-    config = RunConfig(run_id=root.name, task="reacher", profile="quick", seed=seed, budget=4, max_attempts=8, n_max=2, agent=agent)  # fmt: skip
+    config = RunConfig(run_id=root.name, task=task, profile="quick", seed=seed, budget=4, max_attempts=8, n_max=2, agent=agent, model=model)  # fmt: skip
     write_run_toml(layout.run_toml, config)
+    journal = Journal(layout.journal, create_key(layout.key))
     log = ObservationLog(layout.observations)
     samples = 0
     for n, candidates in enumerate(rounds, start=1):
@@ -61,8 +75,16 @@ def make_run(root: Path, seed: int, rounds: list[list[dict]], agent: str = "scri
         }
         if candidates:
             line |= {"commit": SHA, "branch": "main", "parent": SHA}
-        log.append(Observation.model_validate(line))
+        observation = Observation.model_validate(line)
+        journal.append(ObservationPrepared(round=n, head=line_hash(log.line_for(observation))))
+        log.append(observation)
     return root
+
+
+def keep_point(layout: ExperimentLayout, which: str, seed: int, score: float, task: str = "reacher") -> None:
+    """A reference point's result, kept as the runner keeps it (signed with the experiment's key)."""
+    record = CandidateRecord.model_validate(candidate(f"{which}.py", score))
+    write_reference_point(layout, Baseline(task, "quick", which, seed), record)
 
 
 def build(root: Path) -> ExperimentLayout:
@@ -87,10 +109,8 @@ def build(root: Path) -> ExperimentLayout:
         [[c("r1", 0.4), c("r2", 0.1)], [c("r3", 0.3), c("r4", 0.35)]],
     )
     for seed, reference, sparse in ((0, 0.5, 0.1), (1, 0.7, 0.3)):
-        for which, score in (("reference", reference), ("sparse", sparse)):
-            record = CandidateRecord.model_validate(candidate(f"{which}.py", score))
-            path = layout.baseline("reacher", "quick", which, seed)
-            write_atomic(path, record.model_dump_json().encode())
+        keep_point(layout, "reference", seed, reference)
+        keep_point(layout, "sparse", seed, sparse)
     return layout
 
 
@@ -102,8 +122,8 @@ def experiment(tmp_path_factory) -> ExperimentLayout:
     return layout
 
 
-def tables(layout: ExperimentLayout) -> dict:
-    return {k: {row[0]: row[1:] for row in t["rows"]} for k, t in json.loads((layout.report / "tables.json").read_text())["reacher"].items()}  # fmt: skip
+def tables(layout: ExperimentLayout, section: str = "reacher") -> dict:
+    return {k: {row[0]: row[1:] for row in t["rows"]} for k, t in json.loads((layout.report / "tables.json").read_text())[section].items()}  # fmt: skip
 
 
 def test_the_final_best_table_is_the_mean_and_spread_over_seeds_of_each_runs_best(experiment):
@@ -164,7 +184,7 @@ def test_normalised_score_and_ablation_loss_use_the_measured_reference_and_spars
 
 def test_the_html_report_embeds_its_figures(experiment):
     html = (experiment.report / "report.html").read_text()
-    assert html.count('src="data:image/png;base64,') == 3
+    assert html.count('src="data:image/png;base64,') == 5
     assert "<td>full</td>" in html
 
 
@@ -185,7 +205,7 @@ def test_a_log_that_does_not_verify_stops_the_report_naming_the_run(tmp_path):
     experiment = build(tmp_path / "exp")
     path = RunLayout(experiment.run_root("full/reacher-s0")).observations
     path.write_bytes(path.read_bytes().replace(b'"score":0.2,', b'"score":0.25,'))
-    with pytest.raises(ReportError, match=r"full/reacher-s0: its observation log does not verify"):
+    with pytest.raises(ReportError, match=r"full/reacher-s0: its records do not verify"):
         write_report([experiment.root], measure_baselines=False)
 
 
@@ -207,10 +227,7 @@ def test_a_task_without_a_sparse_reward_is_measured_against_its_untrained_policy
 def test_the_normalised_score_is_na_when_no_arm_beats_the_reference(tmp_path):
     layout = build(tmp_path / "exp")
     for seed in (0, 1):
-        record = CandidateRecord.model_validate(candidate("reference.py", 0.95))
-        write_atomic(
-            layout.baseline("reacher", "quick", "reference", seed), record.model_dump_json().encode()
-        )
+        keep_point(layout, "reference", seed, 0.95)
     write_report([layout.root], measure_baselines=False)
     table = json.loads((layout.report / "tables.json").read_text())["reacher"]["normalised"]
     assert [row[2] for row in table["rows"]] == ["n/a", "n/a"]

@@ -1,8 +1,11 @@
-"""What a report reads: the runs (their host observation logs), grouped into arms, and the baselines.
+"""What a report reads: the runs (their host observation logs), grouped into arms, and the reference points.
 
-Nothing here reads a workspace, an agent's notes or a mirror: a run is its frozen run.toml and its
-authoritative `host/observations.jsonl`, read through the workspace package's reader (which checks the
-hash chain), so every number of the report is one the host wrote.
+Nothing here reads a workspace, an agent's notes or a mirror: a run is its frozen run.toml, its
+authoritative `host/observations.jsonl`, each line checked against the run's signed journal
+(`arbo_mcp.host.provenance`, the rule `--resume` applies), and its signed validation record if it has
+one; a reference point is a result signed with the experiment's key (`arbo_mcp.experiments.signing`).
+Whatever does not verify stops the report with a sentence naming it, so every number of the report is
+one the trusted side wrote.
 """
 
 from __future__ import annotations
@@ -11,13 +14,29 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
+
+from pydantic import ValidationError
 
 import tasks
 from arbo_mcp.experiments import baselines as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
+from arbo_mcp.experiments.report.validation import read_validation, unusable
+from arbo_mcp.experiments.signing import read_reference_point
+from arbo_mcp.host.errors import HostKeyError, UntrustedRecordError
+from arbo_mcp.host.provenance import verified_observations
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
-from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, Observation, RunLayout, read_observations
+from arbo_mcp.host.validate import ValidationResult
+from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, Observation, RunLayout
+
+FIXED_TIME, DO_NOTHING = "fixed_time", "do_nothing"
+SECOND_POINTS = (*bl.SECOND, FIXED_TIME, DO_NOTHING)
+"""The second reference point, the first of these measured: the sparse reward, the untrained policy, a
+traffic network's fixed-time programme, the power grid's do-nothing policy. (The runner does not
+measure the last two yet; a result kept under their names is read like the others.)"""
+POINTS = (bl.REFERENCE, *SECOND_POINTS)
+Headline = Literal["validated", "final best"]
 
 
 @dataclass
@@ -28,6 +47,10 @@ class Run:
     arm: str
     config: RunConfig
     observations: list[Observation]
+    validation: ValidationResult | None = None
+    """The run's validation record, where it has one that scores its incumbent (see `validation_note`)."""
+    validation_note: str | None = None
+    """Why the run's validation record is not used, if it has one that is not."""
 
     @property
     def task(self) -> str:
@@ -64,6 +87,13 @@ class Run:
     def final_best(self) -> float | None:
         best = self.best()
         return None if best is None else best.score
+
+    def validated(self) -> float | None:
+        """The incumbent's mean score over the validation seeds, where a usable validation exists."""
+        return None if self.validation is None else self.validation.mean
+
+    def headline(self, kind: Headline) -> float | None:
+        return self.validated() if kind == "validated" else self.final_best()
 
     def best_after_rounds(self) -> list[tuple[int, float | None]]:
         """(samples used, best score so far) after each round: the host's own counts."""
@@ -105,13 +135,36 @@ class Inputs:
     baselines: ExperimentLayout
     """Where the baselines' results are kept (the experiment, or the report folder for run dirs)."""
     sources: list[Path]
+    points: dict[bl.Baseline, CandidateRecord] = field(default_factory=dict)
+    """Every reference point's verified result (`read_points` fills it)."""
 
     @property
     def tasks(self) -> list[str]:
         return sorted({r.task for a in self.arms for r in a.runs})
 
+    def read_points(self) -> None:
+        """Read and verify every kept reference point of the runs; a file that does not verify stops here."""
+        self.points.clear()
+        for arm in self.arms:
+            for run in arm.runs:
+                for which in POINTS:
+                    point = bl.Baseline(run.task, run.config.profile, which, run.seed)
+                    try:
+                        record = read_reference_point(self.baselines, point)
+                    except UntrustedRecordError as error:
+                        raise ReportError(
+                            f"the reference point {point.key} is not reported: {error}"
+                        ) from None
+                    if record is not None:
+                        self.points[point] = record
+
     def baseline(self, run: Run, which: str) -> CandidateRecord | None:
-        return bl.read(self.baselines, bl.Baseline(run.task, run.config.profile, which, run.seed))
+        return self.points.get(bl.Baseline(run.task, run.config.profile, which, run.seed))
+
+    def headline(self, task: str) -> Headline:
+        """`validated` where every run of the task that scored has a usable validation, else `final best`."""
+        scored = [r for a in self.arms for r in a.on(task) if r.final_best() is not None]
+        return "validated" if scored and all(r.validated() is not None for r in scored) else "final best"
 
     def baseline_scores(self, task: str, which: str) -> list[tuple[int, CandidateRecord]]:
         """(seed, result) of one baseline at every (profile, seed) the task's runs used."""
@@ -128,8 +181,8 @@ class Inputs:
         return sum(scores) / len(scores) if scores else None
 
     def second(self, task: str) -> tuple[str, float | None]:
-        """The second reference point's name and mean: the sparse reward, else the untrained policy."""
-        for which in bl.SECOND:
+        """The second reference point's name and mean: the first of `SECOND_POINTS` that was measured."""
+        for which in SECOND_POINTS:
             value = self.baseline_mean(task, which)
             if value is not None:
                 return which, value
@@ -160,7 +213,7 @@ def load(paths: list[Path], full_method: str | None = None, out: Path | None = N
                     f"{p} is not a run directory (no run.toml){'' if not is_experiment(p) else ': it is ' + what}; "
                     "give one experiment directory, or one or more run directories"
                 )
-        arms = _group([read_run_toml(RunLayout(p).run_toml) for p in paths], paths)
+        arms = _group([_config(RunLayout(p)) for p in paths], paths)
         target = out or Path("report")
         store = ExperimentLayout(target)
         full = full_method
@@ -169,18 +222,41 @@ def load(paths: list[Path], full_method: str | None = None, out: Path | None = N
     names = [a.name for a in arms]
     if full is not None and full not in names:
         raise ReportError(f"--full-method {full!r} is not an arm; the arms are {', '.join(names)}")
-    return Inputs(arms, full or names[0], store, paths), target
+    inputs = Inputs(arms, full or names[0], store, paths)
+    inputs.read_points()
+    return inputs, target
 
 
 def _read(root: Path, arm: str) -> Run:
     layout = RunLayout(root)
+    config = _config(layout)
     try:
-        observations = read_observations(layout.observations)
-    except ChainBrokenError as exc:
+        observations = verified_observations(layout)
+        validation = read_validation(layout, config)
+    except (HostKeyError, UntrustedRecordError, ChainBrokenError) as exc:
         raise ReportError(
-            f"{root}: its observation log does not verify, so it is not reported: {exc}"
+            f"{root}: its records do not verify, so it is not reported: {str(exc).rstrip('.')}. To report "
+            "the other runs, move this run directory out of the way (or leave it out of the paths given)."
         ) from None
-    return Run(root, arm, read_run_toml(layout.run_toml), observations)
+    run = Run(root, arm, config, observations)
+    if validation is not None:
+        note = unusable(validation, config, run.best())
+        if note is None:
+            run.validation = validation
+        else:
+            run.validation_note = f"{layout.host / 'validation.json'} is not used: {note}"
+    return run
+
+
+def _config(layout: RunLayout) -> RunConfig:
+    try:
+        return read_run_toml(layout.run_toml)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValidationError) as exc:
+        detail = str(exc).splitlines()[0]
+        raise ReportError(
+            f"{layout.run_toml} cannot be read as a run's configuration ({detail}): restore it from a backup, "
+            "or move the run out of the way to report the others"
+        ) from None
 
 
 def _spec_arms(spec: Path) -> tuple[list[str], str | None]:

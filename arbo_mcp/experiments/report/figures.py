@@ -1,4 +1,9 @@
-"""The report's figures (matplotlib, headless): best so far against samples, final bests, training curves."""
+"""The report's figures (matplotlib, headless): best so far against samples, final bests, training curves,
+and rliable's two: interval estimates (IQM and its interval per arm) and performance profiles.
+
+Mathtext is off for every figure: arm names come from specs and model names, and a `$` in one must be
+drawn as a `$`, not parsed (matplotlib raises on unbalanced `$...$`).
+"""
 
 from __future__ import annotations
 
@@ -8,11 +13,15 @@ import matplotlib
 
 matplotlib.use("Agg")  # headless: a report is made on servers and in CI
 
+import functools
+from collections.abc import Callable, Sequence
+
 import matplotlib.pyplot as plt
 import numpy as np
 
 from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
 from arbo_mcp.experiments.report.data import Inputs, task_spec
+from arbo_mcp.experiments.report.stats import Bootstrap, Estimate, profile, profile_band
 
 _BASELINE_STYLE = {
     REFERENCE: ("black", "reference reward"),
@@ -33,6 +42,16 @@ def _baseline_lines(ax, inputs: Inputs, task: str) -> None:
             ax.axhline(value, color=color, linestyle="--", linewidth=1.2, label=f"{label} ({value:.3f})")
 
 
+def _plain_text(draw: Callable[..., Path]) -> Callable[..., Path]:
+    @functools.wraps(draw)
+    def drawn(*args, **kwargs) -> Path:
+        with plt.rc_context({"text.parse_math": False}):
+            return draw(*args, **kwargs)
+
+    return drawn
+
+
+@_plain_text
 def best_so_far(inputs: Inputs, task: str, path: Path) -> Path:
     """Per arm: the mean over seeds of the best score after each sample count, and its min-max band."""
     key = task_spec(task).metric.key
@@ -71,6 +90,7 @@ def best_so_far(inputs: Inputs, task: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+@_plain_text
 def final_best(inputs: Inputs, task: str, path: Path) -> Path:
     """Per arm: each seed's final best (dots) and their mean with one standard deviation."""
     key = task_spec(task).metric.key
@@ -92,6 +112,7 @@ def final_best(inputs: Inputs, task: str, path: Path) -> Path:
     return _save(fig, path)
 
 
+@_plain_text
 def training_curves(inputs: Inputs, task: str, path: Path) -> Path:
     """The metric at each checkpoint of each arm's best candidate, with the shipped rewards' curves."""
     key = task_spec(task).metric.key
@@ -129,6 +150,84 @@ def training_curves(inputs: Inputs, task: str, path: Path) -> Path:
     ax.set_xlabel("training timesteps")
     ax.set_ylabel(key)
     ax.set_title(f"{task}: {key} per checkpoint of each arm's best reward")
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    return _save(fig, path)
+
+
+Lines = Sequence[tuple[float, str]]
+"""Reference points to draw: (score, label)."""
+
+
+@_plain_text
+def interval_estimates(
+    title: str, panels: list[tuple[str, dict[str, Estimate]]], lines: Lines, path: Path
+) -> Path:
+    """rliable's interval-estimate plot: per arm, a bar over its interval and a tick at its IQM; one panel per score."""
+    arms = list(dict.fromkeys(name for _, found in panels for name in found))
+    colors = dict(zip(arms, _colors(len(arms)), strict=True))
+    fig, axes = plt.subplots(
+        1, len(panels), figsize=(4.2 * len(panels) + 1.5, 0.45 * len(arms) + 1.6), dpi=110, squeeze=False
+    )
+    for ax, (xlabel, found) in zip(axes[0], panels, strict=True):
+        for y, name in enumerate(arms):
+            estimate = found.get(name)
+            if estimate is None:
+                continue
+            low = estimate.point if estimate.low is None else estimate.low
+            high = estimate.point if estimate.high is None else estimate.high
+            ax.barh(y, max(high - low, 1e-9), left=low, height=0.6, color=colors[name], alpha=0.75)
+            ax.vlines(estimate.point, y - 0.3, y + 0.3, color="black", linewidth=2)
+        for n, (value, label) in enumerate(lines):
+            ax.axvline(
+                value,
+                color="black" if n == 0 else "tab:gray",
+                linestyle="--",
+                linewidth=1,
+                label=f"{label} ({value:.3f})",
+            )
+        ax.set_yticks(range(len(arms)), arms if ax is axes[0][0] else [""] * len(arms))
+        ax.invert_yaxis()
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3, axis="x")
+    _legend(axes[0][-1])
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+@_plain_text
+def performance_profile(
+    title: str, xlabel: str, scores: dict[str, list[list[float]]], lines: Lines, boot: Bootstrap, path: Path
+) -> Path:
+    """rliable's performance profile: per arm, the share of its runs scoring above each threshold."""
+    pooled = [v for strata in scores.values() for s in strata for v in s] + [v for v, _ in lines]
+    low, high = min(pooled), max(pooled)
+    margin = 0.05 * (high - low) or 0.05
+    taus = np.linspace(low - margin, high + margin, 201)
+    fig, ax = plt.subplots(figsize=(7, 4.4), dpi=110)
+    for (name, strata), color in zip(scores.items(), _colors(len(scores)), strict=True):
+        ax.plot(
+            taus,
+            profile(strata, taus),
+            drawstyle="steps-post",
+            color=color,
+            linewidth=2,
+            label=f"{name} ({sum(map(len, strata))} runs)",
+        )
+        band = profile_band(strata, taus, f"profile|{path.stem}|{name}", boot)
+        ax.fill_between(taus, band[0], band[1], step="post", color=color, alpha=0.15, linewidth=0)
+    for n, (value, label) in enumerate(lines):
+        ax.axvline(
+            value,
+            color="black" if n == 0 else "tab:gray",
+            linestyle="--",
+            linewidth=1,
+            label=f"{label} ({value:.3f})",
+        )
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("share of runs scoring above")
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     _legend(ax)
     return _save(fig, path)
