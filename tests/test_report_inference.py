@@ -232,9 +232,15 @@ def test_a_tampered_validation_stops_the_report_naming_the_run(tmp_path):
     layout = experiment(tmp_path / "exp", {"full": {"reacher": [0.9, 0.8]}})
     path = validate(layout, "full/reacher-s0", 0, [0.5])
     path.write_bytes(path.read_bytes().replace(b'"mean":0.5', b'"mean":0.9'))
-    with pytest.raises(
-        ReportError, match=r"full/reacher-s0: its records do not verify.*validation\.json does not verify"
-    ):
+    with pytest.raises(ReportError) as refused:
+        write_report([layout.root], measure_baselines=False)
+    message = str(refused.value)
+    assert message.startswith(f"{layout.run_root('full/reacher-s0')}: its records do not verify")
+    assert f"{path} does not verify under its key" in message
+    assert "validate the run again (`arbo validate " in message
+    # An unsigned record (as `arbo validate` wrote before validations were signed) is refused too.
+    path.write_bytes(path.read_bytes().split(b',"mac":')[0] + b"}")
+    with pytest.raises(ReportError, match="carries no signature"):
         write_report([layout.root], measure_baselines=False)
 
 

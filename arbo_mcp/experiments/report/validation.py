@@ -10,6 +10,7 @@ no seed scored.
 
 from __future__ import annotations
 
+from arbo_mcp.host.errors import UntrustedRecordError
 from arbo_mcp.host.key import load_key
 from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.host.signed_record import VALIDATION, read_signed
@@ -22,7 +23,12 @@ def read_validation(layout: RunLayout, config: RunConfig) -> ValidationResult | 
     path = validation_path(layout)
     if not path.exists():
         return None
-    return read_signed(path, load_key(layout.key), VALIDATION, config.run_id, ValidationResult)
+    try:
+        return read_signed(path, load_key(layout.key), VALIDATION, config.run_id, ValidationResult)
+    except UntrustedRecordError as error:
+        raise UntrustedRecordError(
+            f"{error}; validate the run again (`arbo validate {layout.root}`), or remove {path}"
+        ) from None
 
 
 def unusable(validation: ValidationResult, config: RunConfig, best: CandidateRecord | None) -> str | None:
