@@ -203,10 +203,12 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
     assert [p.name for p in pngs] == [
         "best-so-far-reacher.png",
         "final-best-reacher.png",
+        "interval-estimates-reacher.png",
+        "performance-profile-reacher.png",
         "training-curves-reacher.png",
     ]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
-    assert html.count("data:image/png;base64,") == 3
+    assert html.count("data:image/png;base64,") == 5
     assert 'src="best-so-far' not in html
 
     # The per-arm table: one row per arm, by its name, the mean over seeds of the final best to 3 decimals,

@@ -96,7 +96,9 @@ def test_validate_json_prints_the_result_it_writes(finished_run: Path):
     done = arbo(ARBO_VALIDATE, str(finished_run), "--seeds", "3", "--json")
     assert done.returncode == 0, done.stderr
     printed = json.loads(done.stdout)
-    assert printed == json.loads((finished_run / "host" / "validation.json").read_text())
+    written = json.loads((finished_run / "host" / "validation.json").read_text())
+    assert len(written.pop("mac")) == 64  # signed with the run's key, for `arbo report`
+    assert printed == written
     assert [s["seed"] for s in printed["seeds"]] == [3]
 
 

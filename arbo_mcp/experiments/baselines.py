@@ -18,8 +18,8 @@ from pydantic import ValidationError
 import tasks
 from arbo_mcp.experiments.launch import Job
 from arbo_mcp.experiments.layout import ExperimentLayout
+from arbo_mcp.experiments.signing import read_reference_point, write_reference_point
 from arbo_mcp.workspace import CandidateRecord
-from arbo_mcp.workspace._atomic import write_atomic
 
 REFERENCE, SPARSE, UNTRAINED = "reference", "sparse", "untrained"
 SECOND = (SPARSE, UNTRAINED)
@@ -84,11 +84,7 @@ def needed(layout: ExperimentLayout, runs: list[tuple[str, str, int]]) -> list[t
 
 def read(layout: ExperimentLayout, baseline: Baseline) -> CandidateRecord | None:
     """The kept result, or None if it was never measured."""
-    path = layout.baseline(baseline.task, baseline.profile, baseline.which, baseline.seed)
-    try:
-        return CandidateRecord.model_validate_json(path.read_bytes())
-    except FileNotFoundError:
-        return None
+    return read_reference_point(layout, baseline)
 
 
 def keep(layout: ExperimentLayout, baseline: Baseline, job: Job) -> CandidateRecord:
@@ -101,7 +97,6 @@ def keep(layout: ExperimentLayout, baseline: Baseline, job: Job) -> CandidateRec
         raise ValueError(
             f"`arbo evaluate` printed no result for {baseline.key}: {exc}; see {job.log}"
         ) from None
-    path = layout.baseline(baseline.task, baseline.profile, baseline.which, baseline.seed)
-    write_atomic(path, record.model_dump_json().encode() + b"\n")
+    write_reference_point(layout, baseline, record)
     job.stdout.unlink()
     return record

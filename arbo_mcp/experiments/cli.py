@@ -16,6 +16,7 @@ from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
 from arbo_mcp.experiments.spec import load_spec
 from arbo_mcp.experiments.status import RUNNING, read_status, status_table
+from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.tables import print_json
 
@@ -75,7 +76,7 @@ def run_experiment(
         )
         err.print(f"experiment [bold]{runner.layout.root}[/] ({len(spec.runs())} runs)")
         outcome = runner.run()
-    except ExperimentError as exc:
+    except (ExperimentError, HostError) as exc:  # a forged reference point: HostError's sentence
         raise click.ClickException(str(exc)) from None
     root = runner.layout.root
     if outcome.stopped:
@@ -152,15 +153,13 @@ def _shown(baseline: dict) -> str:
 
 def _baseline_states(layout: ExperimentLayout, spec) -> list[dict]:
     """Each baseline of the experiment: its key, and `measured` with its score, `failed` with the
-    failure's kind, `measuring`, or `not_measured_yet`."""
+    failure's kind, `measuring`, `not_measured_yet`, or `untrusted` (its file does not verify)."""
     from arbo_mcp.experiments import baselines as bl
 
     states = []
     for task, profile, seed in sorted({(r.task, r.profile, r.seed) for r in spec.runs()}):
         for which in bl.shipped_rewards(task):
             baseline = bl.Baseline(task, profile, which, seed)
-            record = bl.read(layout, baseline)
-            job = baseline.job(layout, Path())
             state: dict = {
                 "key": baseline.key,
                 "task": task,
@@ -168,6 +167,12 @@ def _baseline_states(layout: ExperimentLayout, spec) -> list[dict]:
                 "seed": seed,
                 "reward": which,
             }
+            try:
+                record = bl.read(layout, baseline)
+            except UntrustedRecordError as exc:  # changed after the runner signed it
+                states.append(state | {"state": "untrusted", "message": str(exc)})
+                continue
+            job = baseline.job(layout, Path())
             if record is not None and record.ok:
                 state |= {"state": "measured", "score": record.score}
             elif record is not None:

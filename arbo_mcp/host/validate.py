@@ -24,7 +24,9 @@ from typing import TYPE_CHECKING
 from pydantic import BaseModel, ConfigDict, Field
 
 import tasks
+from arbo_mcp.host.key import load_key
 from arbo_mcp.host.runconfig import read_run_toml
+from arbo_mcp.host.signed_record import VALIDATION, write_signed
 from arbo_mcp.workspace import (
     CandidateError,
     ObservationLog,
@@ -32,7 +34,6 @@ from arbo_mcp.workspace import (
     WorkspaceError,
     WorkspaceRepo,
 )
-from arbo_mcp.workspace._atomic import write_atomic
 
 if TYPE_CHECKING:
     from oracle import SandboxLimits
@@ -257,7 +258,8 @@ def validate_run(
         seconds=time.monotonic() - started,
         created=datetime.now(UTC).isoformat(timespec="seconds"),
     )
-    write_atomic(validation_path(layout), validation.model_dump_json(indent=2).encode() + b"\n")
+    # Signed with the run's key, so `arbo report` can tell the host's validation from a forgery.
+    write_signed(validation_path(layout), load_key(layout.key), VALIDATION, config.run_id, validation)
     return validation
 
 
