@@ -55,7 +55,7 @@ def finished_run(tmp_path_factory) -> Path:
     """A real finished search: `arbo run` on Reacher's quick profile with the scripted proposer, 2 samples."""
     runs = tmp_path_factory.mktemp("runs")
     done = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "run", "--task", "reacher", "--agent", "scripted",
+        [sys.executable, "-m", "arbo_mcp.cli", "run", "--task", "reacher", "--agent", "scripted",
          "--profile", "quick", "--budget", "2", "--n-max", "2", "--runs-dir", str(runs), "--run-id", "done"],
         capture_output=True, text=True, timeout=300, cwd=ROOT,
     )  # fmt: skip

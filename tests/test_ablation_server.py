@@ -357,7 +357,7 @@ async def test_arbo_serve_and_the_mcp_config_it_prints_start_the_server_with_the
 
     run = variant_run(tmp_path / "run", "retrieval-embed", "none")
     printed = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "mcp-config", "--client", "claude", "--run", str(run.root)],
+        [sys.executable, "-m", "arbo_mcp.cli", "mcp-config", "--client", "claude", "--run", str(run.root)],
         capture_output=True, text=True, timeout=60, check=True,
     ).stdout  # fmt: skip
     entry = json.loads(printed)["mcpServers"]["arbo"]

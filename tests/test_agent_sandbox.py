@@ -221,7 +221,7 @@ def test_arbo_serve_runs_the_server_where_the_runs_host_folder_does_not_exist(tm
     (run.root / "host").mkdir(exist_ok=True)
     (run.root / "host" / "key").write_text("secret\n")
     server = subprocess.Popen(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "serve", "--run", str(run.root)],
+        [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run.root)],
         cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
@@ -266,11 +266,11 @@ def test_the_stdio_entries_of_mcp_config_start_the_server_through_the_sandboxing
 
     run = build_run(tmp_path / "run")
     done = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "mcp-config", "--client", "claude", "--run", str(run.root)],
+        [sys.executable, "-m", "arbo_mcp.cli", "mcp-config", "--client", "claude", "--run", str(run.root)],
         cwd=ROOT, capture_output=True, text=True, timeout=60, check=True,
     )  # fmt: skip
     entry = json.loads(done.stdout)["mcpServers"]["arbo"]
-    assert entry["args"] == ["-m", "arbo_mcp.host.cli", "serve", "--run", str(run.root)]
+    assert entry["args"] == ["-m", "arbo_mcp.cli", "serve", "--run", str(run.root)]
 
 
 @needs_bwrap

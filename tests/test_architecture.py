@@ -5,7 +5,8 @@ including those inside functions that the first check never executes, and `impor
 
 The rules: the agent side (`arbo_mcp.workspace`, `arbo_mcp.server`) imports no other package of ours
 and nothing of the RL stack, the simulators or the Rerun SDK; `oracle` and `tasks` never import the
-server; the package root stays light.
+server; `arbo_mcp.host` never imports `arbo_mcp.experiments`, and neither imports the command line
+(`arbo_mcp.cli`), which sits above both; the package root stays light.
 """
 
 from __future__ import annotations
@@ -160,6 +161,33 @@ def test_the_oracle_and_tasks_never_load_the_server():
         ["oracle", "oracle.learner", "oracle.scorer", "tasks", "tasks.reacher", "tasks.checker"]
     )
     assert not [m for m in loaded if m.startswith("arbo_mcp.server")]
+
+
+LAYERS = [
+    ("arbo_mcp.host", ("arbo_mcp.experiments", "arbo_mcp.cli")),
+    ("arbo_mcp.experiments", ("arbo_mcp.cli",)),
+]
+"""The trusted side's layers, bottom up: the host, the experiments over many hosts (which may import the
+host: the run options, run.toml), and the `arbo` command line over both, which nothing imports."""
+
+
+@pytest.mark.parametrize(("package", "above"), LAYERS)
+def test_host_never_imports_experiments_and_neither_imports_the_command_line(package, above):
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} imports {name}"
+        for path in source_files(package)
+        for line, name in imports_in(path, package_of(path))
+        if any(name == a or name.startswith(f"{a}.") for a in above)
+    ]
+    assert bad == []
+
+
+def test_the_command_line_is_the_layer_that_imports_both_host_and_experiments():
+    names = {name for path in source_files("arbo_mcp.cli") for _, name in imports_in(path, package_of(path))}
+    assert any(n.startswith("arbo_mcp.host.") for n in names)
+    assert any(n.startswith("arbo_mcp.experiments") for n in names)
+    loaded = imported_by(["arbo_mcp.host.loop", "arbo_mcp.host.runconfig", "arbo_mcp.experiments.runner"])
+    assert not [m for m in loaded if m.startswith("arbo_mcp.cli")]
 
 
 def test_the_package_root_is_light():

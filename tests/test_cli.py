@@ -12,7 +12,7 @@ import pytest
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.mujoco
-ARBO = [sys.executable, "-m", "arbo_mcp.host.cli"]
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 
 
 def arbo(*args: str) -> subprocess.CompletedProcess:

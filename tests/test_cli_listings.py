@@ -18,7 +18,7 @@ from arbo_mcp.host.tables import listing, print_table
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo
 from tests.conftest import ROOT
 
-ARBO = [sys.executable, "-m", "arbo_mcp.host.cli"]
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 
 
 def arbo(*args: str) -> subprocess.CompletedProcess:

@@ -47,8 +47,8 @@ def test_only_the_ray_driver_imports_ray():
 
 def test_the_host_the_oracle_and_the_experiment_runner_load_without_ray():
     probe = (
-        "import sys, oracle, oracle.executors, arbo_mcp.host.run_cli, arbo_mcp.experiments.runner, "
-        "arbo_mcp.experiments.cli; print('ray' in sys.modules)"
+        "import sys, oracle, oracle.executors, arbo_mcp.cli.run, arbo_mcp.experiments.runner, "
+        "arbo_mcp.cli.experiment; print('ray' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "False"
@@ -174,7 +174,7 @@ def test_a_private_dir_is_gone_when_its_job_ends(root: Path):
     ids=["run", "evaluate", "experiment run"],
 )
 def test_the_ray_address_without_the_ray_executor_is_refused(command):
-    from arbo_mcp.host.cli import main
+    from arbo_mcp.cli import main
 
     result = CliRunner().invoke(main, [*command, "--ray-address", "127.0.0.1:6379"])
     assert result.exit_code == 2

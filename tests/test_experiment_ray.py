@@ -28,7 +28,7 @@ pytestmark = [
     pytest.mark.skipif(ray_cluster.available() is not None, reason=str(ray_cluster.available())),
 ]
 
-ARBO = [sys.executable, "-m", "arbo_mcp.host.cli"]
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 ARMS = ("narrow", "wide")
 SPEC = """
 name = "cluster"

@@ -23,7 +23,7 @@ from tests.test_openai_agent import KEY, KEY_VAR, MODEL
 
 pytestmark = [pytest.mark.mujoco, pytest.mark.e2e]
 
-ARBO = [sys.executable, "-m", "arbo_mcp.host.cli"]
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 ARMS = ("scripted", "openai", "no-observations")
 SEEDS = (0, 1)
 BUDGET = 1
@@ -75,7 +75,7 @@ def hosts_in(folder: Path) -> list[int]:
     found = []
     for pid in processes_with(str(folder)):
         try:
-            if b"arbo_mcp.host.cli" in Path(f"/proc/{pid}/cmdline").read_bytes():
+            if b"arbo_mcp.cli" in Path(f"/proc/{pid}/cmdline").read_bytes():
                 found.append(pid)
         except OSError:
             pass

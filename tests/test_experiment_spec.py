@@ -1,19 +1,22 @@
-"""The experiment spec: keys read off `arbo run` itself, every bad input refused with what to do next."""
+"""The experiment spec: an arm is a partial of the run options `arbo run` parses into, every bad input
+refused with a sentence, before anything starts."""
 
 from __future__ import annotations
 
-import copy
 import tomllib
+from typing import Literal
 
-import click
 import pytest
 from click.testing import CliRunner
 
-from arbo_mcp.experiments import SpecError, parse_spec, run_options
-from arbo_mcp.experiments import spec as spec_module
+from arbo_mcp.cli import main as arbo
+from arbo_mcp.cli.options import model_options
+from arbo_mcp.cli.run import run as run_command
+from arbo_mcp.experiments import ARM_KEYS, SpecError, parse_spec
 from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.status import read_status
-from arbo_mcp.host.cli import main as arbo
+from arbo_mcp.host.model_options import argv, check, option_fields
+from arbo_mcp.host.runconfig import RunOptions
 from arbo_mcp.workspace import ObservationLog, read_observations
 from tests.test_observation_log import observation
 
@@ -66,11 +69,83 @@ def test_where_candidates_train_is_refused_in_the_spec_and_given_to_the_runner_i
     assert "arbo experiment run SPEC --executor ray [--ray-address ADDRESS]" in message
 
 
-def test_a_bad_value_fails_when_the_spec_loads_with_the_run_commands_own_message():
+def test_a_bad_value_fails_when_the_spec_loads_with_a_sentence_naming_the_arm_the_key_and_the_bound():
     with pytest.raises(SpecError) as caught:
         parse_spec(spec(arms={"a": {"n_max": 0}}))
-    assert "arm 'a'" in str(caught.value)
-    assert "--n-max" in str(caught.value)
+    assert str(caught.value) == ("the spec, arm 'a': n_max must be at least 1 (candidates per round); got 0.")
+
+
+def test_a_bad_default_is_named_as_set_at_the_top_level_for_each_arm_it_reaches():
+    with pytest.raises(SpecError) as caught:
+        parse_spec(spec(round_timeout=-1.0))
+    assert "arm 'a': round_timeout (set at the top level) must be more than 0" in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("own", "sentence"),
+    [
+        ({"agent": "bogus"}, "agent 'bogus': use one of scripted, none, claude"),
+        ({"agent": "openai"}, "agent openai needs base_url and model."),
+        (
+            {"agent": "baseline:eureka", "base_url": "http://h/v1"},
+            "agent baseline:eureka needs base_url and model.",
+        ),
+        ({"agent_env": 5}, "agent_env must be a list of strings"),
+        ({"agent_env": ["A B"]}, "agent_env 'A B' is not an environment variable name."),
+        ({"agent_arg": [1]}, "every item of agent_arg must be a string; got 1."),
+        (
+            {"round_timeout": float("nan")},
+            "round_timeout must be a finite number (seconds per agent run); got nan.",
+        ),
+        ({"round_timeout": float("inf")}, "round_timeout must be a finite number"),
+        ({"budget": "4"}, "budget must be a whole number"),
+        ({"budget": True}, "budget must be a whole number"),
+        ({"model": 5}, "model must be a string"),
+        ({"agent_sandbox": "off"}, "agent_sandbox must be one of 'auto', 'bwrap', 'none'; got 'off'."),
+        ({"n0": 0}, "n0 must be at least 1 (opening explore rounds); got 0."),
+        (
+            {"agent": "baseline:rf-agent", "base_url": "http://h/v1", "model": "m", "n_max": 4},
+            "leave n_max out",
+        ),
+    ],
+)
+def test_what_arbo_run_would_refuse_is_refused_when_the_spec_loads(own, sentence):
+    with pytest.raises(SpecError) as caught:
+        parse_spec(spec(arms={"a": {"agent": "scripted"}, "b": own}))
+    message = str(caught.value)
+    assert message.startswith("the spec, arm 'b': ")
+    assert sentence in message
+    for pydantic_wording in ("validation error", "errors.pydantic.dev", "type=", "Input should"):
+        assert pydantic_wording not in message
+
+
+def test_every_bad_key_of_an_arm_gets_its_own_sentence():
+    with pytest.raises(SpecError) as caught:
+        parse_spec(spec(arms={"a": {"n0": 0, "history": "nope", "unsafe_agent": "yes"}}))
+    message = str(caught.value)
+    assert "n0 must be at least 1" in message
+    assert "history must be one of 'full', 'no-belief'" in message
+    assert "unsafe_agent must be true or false (run an agent that has a shell); got 'yes'." in message
+
+
+@pytest.mark.parametrize("name", ["demo\n", "demo\n\n", "-demo", "a/b", ""])
+def test_an_experiment_or_arm_name_must_be_a_folder_name_to_its_last_character(name):
+    with pytest.raises(SpecError, match="set name ="):
+        parse_spec(spec(name=name))
+    with pytest.raises(SpecError, match="arm name"):
+        parse_spec(spec(arms={name: {"agent": "scripted"}}))
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32, 2**64])
+def test_a_seed_outside_what_training_takes_is_refused(seed):
+    with pytest.raises(SpecError, match=rf"seed {seed} is outside 0 \.\.\. 4294967295"):
+        parse_spec(spec(seeds=[0, seed]))
+
+
+def test_the_seed_list_is_capped_with_what_to_do_instead():
+    assert len(parse_spec(spec(seeds=list(range(100)))).seeds) == 100
+    with pytest.raises(SpecError, match=r"101 seeds is more than one experiment takes \(100\)"):
+        parse_spec(spec(seeds=list(range(101))))
 
 
 def test_a_missing_budget_an_unknown_task_or_profile_and_a_bad_full_method_are_named():
@@ -113,23 +188,76 @@ def test_lists_become_repeated_options_and_switches_become_flags():
         "--agent-arg",
         "0.2",
     ]
-    with pytest.raises(SpecError, match="no_rerun is a switch: set it to true or false"):
+    with pytest.raises(
+        SpecError,
+        match=r"no_rerun \(set at the top level\) must be true or false \(write no Rerun recording\); got 'yes'",
+    ):
         parse_spec(spec(no_rerun="yes"))
 
 
-def test_an_option_another_change_adds_to_arbo_run_is_a_valid_key_at_once(monkeypatch):
-    extended = copy.copy(spec_module.run_command())
-    extended.params = [
-        *extended.params,
-        click.Option(["--curriculum"], type=click.Choice(["none", "linear"]), default="none"),
-    ]
-    monkeypatch.setattr(spec_module, "run_command", lambda: extended)
-    assert "curriculum" in run_options(extended)
-    parsed = parse_spec(spec(arms={"a": {"agent": "scripted", "curriculum": "linear"}}))
-    argv = parsed.runs()[0].argv()
-    assert argv[argv.index("--curriculum") + 1] == "linear"
-    with pytest.raises(SpecError, match="'bogus' is not one of 'none', 'linear'"):
-        parse_spec(spec(arms={"a": {"curriculum": "bogus"}}))
+class _Extended(RunOptions):
+    curriculum: Literal["none", "linear"] = "none"
+    """How the task's difficulty grows over the search."""
+
+
+def test_a_field_another_change_adds_to_the_options_is_a_key_an_option_and_an_argument_at_once():
+    assert "curriculum" in option_fields(_Extended)
+    assert check(_Extended, {"task": "reacher", "budget": 2, "curriculum": "linear"}).curriculum == "linear"
+    assert argv(_Extended, {"curriculum": "linear"}) == ["--curriculum", "linear"]
+    with pytest.raises(ValueError, match="--curriculum must be one of 'none', 'linear'; got 'bogus'"):
+        check(_Extended, {"task": "reacher", "budget": 2, "curriculum": "bogus"})
+
+    @model_options(_Extended, "given")
+    def command(given):
+        return given
+
+    import click
+
+    cli = click.command()(command)
+    parsed = cli.make_context("x", ["--curriculum", "linear", "--n0", "3"])
+    assert parsed.params["curriculum"] == "linear"
+    result = CliRunner().invoke(cli, ["--curriculum", "bogus"])
+    assert result.exit_code == 2
+    assert "'bogus' is not one of 'none', 'linear'" in result.output
+
+
+def test_every_option_of_arbo_run_that_a_spec_may_set_is_a_spec_key():
+    flags = {o for p in run_command.params for o in getattr(p, "opts", []) if o.startswith("--")}
+    for key in ARM_KEYS:
+        if key != "no_rerun":
+            assert f"--{key.replace('_', '-')}" in flags
+    assert {"task", "seed", "run_id", "runs_dir", "resume", "executor", "rerun"}.isdisjoint(ARM_KEYS)
+
+
+def test_each_childs_command_line_parses_into_the_very_options_the_spec_checked():
+    parsed = parse_spec(
+        spec(
+            round_timeout=60,
+            n0=2,
+            no_rerun=True,
+            arms={
+                "a": {"agent": "scripted", "agent_arg": ["--explore-sigma", "0.2"], "agent_env": ["B", "A"]},
+                "b": {
+                    "agent": "baseline:eureka",
+                    "agent_arg": ["samples=2"],
+                    "base_url": "http://h/v1",
+                    "model": "m",
+                },
+                "c": {"history": "retrieval-ga", "schedule": "none", "max_attempts": 9, "unsafe_agent": True},
+            },
+        )
+    )
+    for planned in parsed.runs():
+        ctx = run_command.make_context("run", planned.argv())
+        with ctx:
+            given = {}
+            for key in option_fields(RunOptions):
+                if ctx.get_parameter_source(key).name != "DEFAULT":
+                    value = ctx.params[key]
+                    given[key] = list(value) if isinstance(value, tuple) else value
+        assert check(RunOptions, given) == planned.run, planned.key
+        assert "--no-rerun" in planned.argv()
+        assert planned.resume_argv() == ["--no-rerun"]
 
 
 def test_the_ablation_switches_are_spec_keys_passed_to_arbo_run():
@@ -139,7 +267,7 @@ def test_the_ablation_switches_are_spec_keys_passed_to_arbo_run():
     argv = parsed.runs()[0].argv()
     assert argv[argv.index("--history") + 1] == "retrieval-ga"
     assert argv[argv.index("--schedule") + 1] == "none"
-    with pytest.raises(SpecError, match="'no-memory' is not one of 'full', 'no-belief'"):
+    with pytest.raises(SpecError, match=r"history must be one of 'full', 'no-belief'.*; got 'no-memory'"):
         parse_spec(spec(arms={"a": {"history": "no-memory"}}))
 
 

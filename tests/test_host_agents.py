@@ -158,7 +158,7 @@ def test_arbo_run_launches_the_real_claude_cli_per_round_and_records_its_failure
     # No credentials here: Claude Code starts, is refused by the API, and the round is a no_commit.
     env = {**os.environ, "PATH": f"{Path(cli('claude')).parent}:{os.environ['PATH']}"}
     done = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "run", *SEARCH[:-2], "--max-attempts", "1",
+        [sys.executable, "-m", "arbo_mcp.cli", "run", *SEARCH[:-2], "--max-attempts", "1",
          "--round-timeout", "120", "--agent", "claude", "--runs-dir", str(tmp_path), "--run-id", "claude"],
         capture_output=True, text=True, timeout=240, cwd=ROOT, env=env,
     )  # fmt: skip
@@ -227,7 +227,7 @@ async def test_a_persistent_agent_over_http_plays_every_round_of_an_agent_none_r
 
     good = REFERENCE.read_text()
     host = subprocess.Popen(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "run", *SEARCH[:-4], "--budget", "2", "--n-max", "1",
+        [sys.executable, "-m", "arbo_mcp.cli", "run", *SEARCH[:-4], "--budget", "2", "--n-max", "1",
          "--max-attempts", "2", "--agent", "none", "--round-timeout", "200", "--runs-dir", str(tmp_path),
          "--run-id", "persist"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -238,7 +238,7 @@ async def test_a_persistent_agent_over_http_plays_every_round_of_an_agent_none_r
         while not (run / "workspace" / ".arbo" / "round.json").exists():
             await anyio.sleep(0.2)
     server = subprocess.Popen(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "serve", "--run", str(run), "--http", f"127.0.0.1:{port}",
+        [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run), "--http", f"127.0.0.1:{port}",
          "--token", "t0ken-for-tests"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip

@@ -18,18 +18,12 @@ import pytest
 
 import tasks
 from arbo_mcp.host.agents import sandbox
-from arbo_mcp.host.cli import main as arbo_main
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
 from tests.conftest import ROOT, processes_with
 
 pytestmark = pytest.mark.mujoco
 
-# Until `arbo run` is registered in the CLI group, drive the command's own module.
-ARBO_RUN = (
-    [sys.executable, "-m", "arbo_mcp.host.cli", "run"]
-    if "run" in arbo_main.commands
-    else [sys.executable, "-m", "arbo_mcp.host.run_cli"]
-)
+ARBO_RUN = [sys.executable, "-m", "arbo_mcp.cli", "run"]
 REFERENCE = ROOT / "tasks" / "reacher" / "reference_reward.py"
 GIT_AGENT = f"command:{sys.executable} {ROOT / 'tests' / 'host_agent.py'} {REFERENCE}"
 SEARCH = ["--task", "reacher", "--profile", "quick", "--budget", "3", "--n-max", "2", "--max-attempts", "3"]

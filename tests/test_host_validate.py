@@ -12,7 +12,7 @@ import pytest
 from click.testing import CliRunner
 
 import oracle
-from arbo_mcp.host.cli import main as arbo_main
+from arbo_mcp.cli.validate import validate
 from arbo_mcp.host.loop import create_run
 from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.host.validate import (
@@ -21,19 +21,10 @@ from arbo_mcp.host.validate import (
     find_incumbent,
     parse_seeds,
 )
-from arbo_mcp.host.validate_cli import validate
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
 from tests.conftest import ROOT
 
-
-def _command(name: str, module: str) -> list[str]:
-    # Until a command is registered in the `arbo` group, drive its own module.
-    if name in arbo_main.commands:
-        return [sys.executable, "-m", "arbo_mcp.host.cli", name]
-    return [sys.executable, "-m", module]
-
-
-ARBO_VALIDATE = _command("validate", "arbo_mcp.host.validate_cli")
+ARBO_VALIDATE = [sys.executable, "-m", "arbo_mcp.cli", "validate"]
 
 
 def arbo(argv: list[str], *args: str) -> subprocess.CompletedProcess:

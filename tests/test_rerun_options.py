@@ -84,7 +84,7 @@ def test_serve_binds_loopback_and_children_stream_to_it(tmp_path: Path):
 def _arbo_view(*args: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     return subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "view", *args],
+        [sys.executable, "-m", "arbo_mcp.cli", "view", *args],
         capture_output=True,
         text=True,
         env=env,

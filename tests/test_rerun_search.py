@@ -24,7 +24,7 @@ from tests.rerun_read import chunks, entities, series, view_classes
 
 pytestmark = [pytest.mark.mujoco, pytest.mark.e2e]
 
-ARBO = [sys.executable, "-m", "arbo_mcp.host.cli"]
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 
 
 def free_port() -> int:

@@ -161,7 +161,7 @@ def test_the_rough_ground_is_the_seeded_heightfield_and_ground_height_matches_mu
 
 def test_arbo_tasks_lists_each_locomotion_task_with_its_metric_budget_and_measured_time():
     done = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "tasks"],
+        [sys.executable, "-m", "arbo_mcp.cli", "tasks"],
         capture_output=True,
         text=True,
         timeout=120,

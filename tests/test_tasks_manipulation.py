@@ -194,7 +194,7 @@ def test_the_door_state_counts_the_steps_the_door_stood_open():
 
 def test_arbo_tasks_lists_each_manipulation_task_with_metric_unit_and_measured_time():
     done = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "tasks"],
+        [sys.executable, "-m", "arbo_mcp.cli", "tasks"],
         capture_output=True,
         text=True,
         env={**os.environ, "COLUMNS": "200"},

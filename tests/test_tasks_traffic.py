@@ -203,7 +203,7 @@ def test_each_network_states_its_licence_and_reads_its_files_from_the_installed_
 
 def test_arbo_tasks_lists_each_traffic_task_with_its_metric_budget_unit_and_measured_time():
     listing = subprocess.run(
-        [sys.executable, "-m", "arbo_mcp.host.cli", "tasks"],
+        [sys.executable, "-m", "arbo_mcp.cli", "tasks"],
         capture_output=True,
         text=True,
         check=True,

@@ -5,6 +5,7 @@ observation logs and the kept results of the tasks' shipped rewards. See docs/ex
 """
 
 from arbo_mcp.experiments.errors import (
+    BaselineFileError,
     ClusterError,
     ExperimentBusyError,
     ExperimentError,
@@ -12,9 +13,11 @@ from arbo_mcp.experiments.errors import (
     SpecError,
 )
 from arbo_mcp.experiments.layout import ExperimentLayout
-from arbo_mcp.experiments.spec import ExperimentSpec, PlannedRun, load_spec, parse_spec, run_options
+from arbo_mcp.experiments.spec import ARM_KEYS, ExperimentSpec, PlannedRun, load_spec, parse_spec
 
 __all__ = [
+    "ARM_KEYS",
+    "BaselineFileError",
     "ClusterError",
     "ExperimentBusyError",
     "ExperimentError",
@@ -25,5 +28,4 @@ __all__ = [
     "SpecError",
     "load_spec",
     "parse_spec",
-    "run_options",
 ]

@@ -16,6 +16,7 @@ from pathlib import Path
 from pydantic import ValidationError
 
 import tasks
+from arbo_mcp.experiments.errors import BaselineFileError
 from arbo_mcp.experiments.launch import Job
 from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.workspace import CandidateRecord
@@ -59,7 +60,7 @@ class Baseline:
         if self.which == UNTRAINED:
             module, argv = "oracle.untrained", where
         else:
-            module, argv = "arbo_mcp.host.cli", ["evaluate", str(file), *where, "--json", "--no-rerun"]
+            module, argv = "arbo_mcp.cli", ["evaluate", str(file), *where, "--json", "--no-rerun"]
         return Job(
             key=self.key,
             argv=argv,
@@ -83,12 +84,18 @@ def needed(layout: ExperimentLayout, runs: list[tuple[str, str, int]]) -> list[t
 
 
 def read(layout: ExperimentLayout, baseline: Baseline) -> CandidateRecord | None:
-    """The kept result, or None if it was never measured."""
+    """The kept result, or None if it was never measured; BaselineFileError if the file is damaged."""
     path = layout.baseline(baseline.task, baseline.profile, baseline.which, baseline.seed)
     try:
         return CandidateRecord.model_validate_json(path.read_bytes())
     except FileNotFoundError:
         return None
+    except (OSError, ValidationError) as exc:
+        why = exc.strerror if isinstance(exc, OSError) else f"{exc.error_count()} fields do not validate"
+        raise BaselineFileError(
+            f"{path} is not a kept baseline result ({why}): delete it, and `arbo experiment run` or "
+            "`arbo report` measures that baseline again"
+        ) from None
 
 
 def keep(layout: ExperimentLayout, baseline: Baseline, job: Job) -> CandidateRecord:

@@ -53,7 +53,7 @@ class Job:
     cpus: int = 1
     """CPUs the job needs (a search trains up to N_max candidates at once, one per CPU)."""
     stdout: Path | None = None
-    module: str = "arbo_mcp.host.cli"
+    module: str = "arbo_mcp.cli"
     """The Python module the child runs (`python -m`): `arbo` itself, or `oracle.untrained`."""
     trains: bool = False
     """The child trains candidates through the oracle's executor (`arbo run`, `arbo evaluate`), so it

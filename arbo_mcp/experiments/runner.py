@@ -169,9 +169,8 @@ class ExperimentRunner:
 
     def _argv(self, run: PlannedRun) -> list[str]:
         root = self.layout.run_root(run.key)
-        rerun = ["--no-rerun"] if run.options.get("no_rerun") else []
         if started(root):
-            return ["run", "--resume", str(root), *rerun]
+            return ["run", "--resume", str(root), *run.resume_argv()]
         if root.exists():
             shutil.rmtree(root)  # created but never started: nothing in it was spent
         return ["run", *run.argv(), "--runs-dir", str(root.parent), "--run-id", run.run_id]

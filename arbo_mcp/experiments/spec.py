@@ -1,9 +1,13 @@
-"""The experiment spec: arms x tasks x seeds, each arm a set of `arbo run` options (docs/experiments.md).
+"""The experiment spec: arms x tasks x seeds, each arm a partial of one run's options (docs/experiments.md).
 
-The keys an arm may set are read off the `arbo run` command itself (its click options, the long name
-with underscores), so an option another change adds to `arbo run` is a valid key at once. Each run's
-argument list is parsed by that same command when the spec loads, so a bad value fails before anything
-starts, with click's own message naming the option.
+An arm's keys are the fields of the models `arbo run` parses its command line into, each under its
+option's long name with underscores (host/model_options.py): `RunOptions` (what run.toml freezes),
+`NewRun`'s `agent_sandbox`, and `ArmSwitches` below (given again each time a run resumes). The spec's
+top-level options are defaults for every arm, and an arm is the defaults with its own on top. When the
+spec loads, each arm is checked as a whole run's options by those same models, strictly (as TOML types
+a value: a string is no number, a bool no count), so what `arbo run` would refuse fails here, before
+anything starts, with one sentence per key naming the arm, the key and what is allowed. Each run's
+command line is generated from its keys (`PlannedRun.argv`): the child parses the very options checked.
 """
 
 from __future__ import annotations
@@ -14,13 +18,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import click
+from pydantic import BaseModel, ConfigDict
 
 import tasks
 from arbo_mcp.experiments.errors import SpecError
-from arbo_mcp.host.runconfig import default_n_max
+from arbo_mcp.host.model_options import OptionsError, argv, check, option_fields
+from arbo_mcp.host.runconfig import SEED_MAX, NewRun, RunOptions
 
-NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+"""An experiment's or an arm's name (a folder's): matched whole (`fullmatch`), so no newline ends it."""
+MAX_SEEDS = 100
+"""Seeds one experiment may list: each is a run per arm and task, and the live table reads them all."""
 SPEC_KEYS = ("name", "task", "tasks", "seeds", "full_method", "arms")
 """The keys of the experiment itself; every other top-level key is a default `arbo run` option."""
 
@@ -39,22 +47,23 @@ RUNNER_OWNED = {
 """`arbo run` options the runner sets itself, with what to do instead."""
 
 
-def run_command() -> click.Command:
-    from arbo_mcp.host.run_cli import run
+class ArmSwitches(BaseModel):
+    """`arbo run` options an arm may set that run.toml does not keep: each resume is given them again."""
 
-    return run
+    model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
+
+    no_rerun: bool = False
+    """Write no Rerun recording (each of the arm's runs gets `arbo run --no-rerun`)."""
 
 
-def run_options(command: click.Command | None = None) -> dict[str, click.Option]:
-    """The `arbo run` options a spec may set, by key: the long option name with underscores."""
-    options = {}
-    for param in (command or run_command()).params:
-        longs = [o for o in getattr(param, "opts", []) if o.startswith("--")]
-        if isinstance(param, click.Option) and longs:
-            key = longs[0][2:].replace("-", "_")
-            if key not in RUNNER_OWNED and key != "task":
-                options[key] = param
-    return options
+_PARTS: tuple[type[BaseModel], ...] = (RunOptions, NewRun, ArmSwitches)
+ARM_KEYS: dict[str, type[BaseModel]] = {
+    key: part
+    for part in _PARTS
+    for key in option_fields(part)
+    if key not in RUNNER_OWNED and key != "task"  # every arm runs the experiment's tasks
+}
+"""The keys an arm (or the spec's top level) may set, each with the model that owns it."""
 
 
 @dataclass(frozen=True)
@@ -65,8 +74,9 @@ class PlannedRun:
     task: str
     seed: int
     options: dict[str, Any]
-    """The arm's `arbo run` options by key (the spec's defaults with the arm's own on top)."""
-    command: click.Command = field(repr=False, compare=False, default_factory=lambda: run_command())
+    """The arm's keys as the spec gives them (the spec's defaults with the arm's own on top)."""
+    run: RunOptions = field(repr=False, compare=False)
+    """Its options as `arbo run` will hold them (checked when the spec loaded)."""
 
     @property
     def run_id(self) -> str:
@@ -79,23 +89,23 @@ class PlannedRun:
 
     @property
     def profile(self) -> str:
-        return str(self.options.get("profile", _default(self.command, "profile")))
+        return self.run.profile
 
     @property
     def n_max(self) -> int:
         """Its candidates per round: the arm's `n_max`, else what `arbo run` picks (a baseline's batch)."""
-        if self.options.get("n_max") is not None:
-            return int(self.options["n_max"])
-        agent = str(self.options.get("agent", _default(self.command, "agent")))
-        return default_n_max(agent, [str(a) for a in self.options.get("agent_arg", [])])
+        return self.run.n_max
 
     def argv(self) -> list[str]:
         """The `arbo run` arguments of a new run, without --runs-dir and --run-id."""
-        options = run_options(self.command)
-        argv = ["--task", self.task, "--seed", str(self.seed)]
+        words = argv(RunOptions, {"task": self.task, "seed": self.seed})
         for key, value in self.options.items():
-            argv += _option_args(options[key], value)
-        return argv
+            words += argv(ARM_KEYS[key], {key: value})
+        return words
+
+    def resume_argv(self) -> list[str]:
+        """What `arbo run --resume` is given again: the arm's switches run.toml does not keep."""
+        return argv(ArmSwitches, {k: v for k, v in self.options.items() if ARM_KEYS[k] is ArmSwitches})
 
 
 @dataclass(frozen=True)
@@ -110,8 +120,8 @@ class ExperimentSpec:
     defaults: dict[str, Any]
     full_method: str
     """The arm the ablation table measures the others' losses against (docs/experiments.md)."""
-    command: click.Command = field(repr=False, compare=False, default_factory=lambda: run_command())
-    """The `arbo run` command whose options the arms set."""
+    checked: dict[str, RunOptions] = field(repr=False, compare=False)
+    """Each arm's options as checked (on the first task and seed; neither changes what is valid)."""
 
     def options(self, arm: str) -> dict[str, Any]:
         return {**self.defaults, **self.arms[arm]}
@@ -119,7 +129,13 @@ class ExperimentSpec:
     def runs(self) -> list[PlannedRun]:
         """Every run, seed by seed: a stop half-way leaves every arm with the same seeds done."""
         return [
-            PlannedRun(arm, task, seed, self.options(arm), self.command)
+            PlannedRun(
+                arm,
+                task,
+                seed,
+                self.options(arm),
+                self.checked[arm].model_copy(update={"task": task, "seed": seed}),
+            )
             for seed in self.seeds
             for task in self.tasks
             for arm in self.arms
@@ -141,30 +157,21 @@ def load_spec(path: Path) -> ExperimentSpec:
 
 def parse_spec(data: dict[str, Any], where: str = "the spec") -> ExperimentSpec:
     """Check a spec's TOML data (see `load_spec`)."""
-    command = run_command()
-    options = run_options(command)
     name = data.get("name")
-    if not isinstance(name, str) or not NAME.match(name):
+    if not isinstance(name, str) or not NAME.fullmatch(name):
         raise SpecError(
             f"{where}: set name = \"...\" (letters, digits, '.', '_', '-'): the experiment's folder name"
         )
     task_list = _tasks(data, where)
-    seeds = data.get("seeds")
-    if (
-        not isinstance(seeds, list)
-        or not seeds
-        or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
-    ):
-        raise SpecError(f"{where}: set seeds = [0, 1, ...], a list of integers (each run's training seed)")
-    if len(set(seeds)) != len(seeds):
-        raise SpecError(f"{where}: seeds {seeds} repeat a seed")
+    seeds = _seeds(data.get("seeds"), where)
     defaults = {k: v for k, v in data.items() if k not in SPEC_KEYS}
-    _check_keys(defaults, options, where)
+    _check_keys(defaults, where)
     arms = data.get("arms")
     if not isinstance(arms, dict) or not arms:
         raise SpecError(f"{where}: add at least one arm, a table [arms.<name>] with the options it changes")
+    checked = {}
     for arm, own in arms.items():
-        if not NAME.match(arm):
+        if not NAME.fullmatch(arm):
             raise SpecError(
                 f"{where}: arm name {arm!r}: use letters, digits, '.', '_' and '-' (a folder name)"
             )
@@ -172,14 +179,12 @@ def parse_spec(data: dict[str, Any], where: str = "the spec") -> ExperimentSpec:
             raise SpecError(f"{where}: arms.{arm} must be a table [arms.{arm}] of options")
         if "task" in own or "tasks" in own:
             raise SpecError(f"{where}: [arms.{arm}] sets the task: every arm runs the top-level task(s)")
-        _check_keys(own, options, f"{where}, [arms.{arm}]")
+        _check_keys(own, f"{where}, [arms.{arm}]")
+        checked[arm] = _check_arm(arm, own, defaults, task_list, seeds[0], where)
     full = data.get("full_method", next(iter(arms)))
     if full not in arms:
         raise SpecError(f"{where}: full_method = {full!r} is not an arm; the arms are {', '.join(arms)}")
-    spec = ExperimentSpec(name, task_list, tuple(seeds), dict(arms), defaults, full, command)
-    for arm in arms:
-        _check_run(spec, arm, command, where)
-    return spec
+    return ExperimentSpec(name, task_list, seeds, dict(arms), defaults, full, checked)
 
 
 def _tasks(data: dict[str, Any], where: str) -> tuple[str, ...]:
@@ -197,60 +202,71 @@ def _tasks(data: dict[str, Any], where: str) -> tuple[str, ...]:
     return tuple(found)
 
 
-def _check_keys(table: dict[str, Any], options: dict[str, click.Option], where: str) -> None:
+def _seeds(seeds: object, where: str) -> tuple[int, ...]:
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
+    ):
+        raise SpecError(f"{where}: set seeds = [0, 1, ...], a list of integers (each run's training seed)")
+    if len(set(seeds)) != len(seeds):
+        raise SpecError(f"{where}: seeds {seeds} repeat a seed")
+    outside = [s for s in seeds if not 0 <= s <= SEED_MAX]
+    if outside:
+        raise SpecError(
+            f"{where}: seed {outside[0]} is outside 0 ... {SEED_MAX} (2^32 - 1), the seeds training takes"
+        )
+    if len(seeds) > MAX_SEEDS:
+        raise SpecError(
+            f"{where}: {len(seeds)} seeds is more than one experiment takes ({MAX_SEEDS}): each is a run per "
+            "arm and task; split the seeds over several experiments (each with its own name)"
+        )
+    return tuple(seeds)
+
+
+def _check_keys(table: dict[str, Any], where: str) -> None:
     for key in table:
         if key in RUNNER_OWNED:
             raise SpecError(f"{where}: {key!r} is set by the experiment runner: {RUNNER_OWNED[key]}")
-        if key not in options:
-            allowed = ", ".join(sorted(options))
+        if key not in ARM_KEYS:
+            allowed = ", ".join(sorted(ARM_KEYS))
             raise SpecError(
                 f"{where}: unknown key {key!r}. Allowed: the experiment's own keys "
                 f"({', '.join(SPEC_KEYS)}) and the options of `arbo run` with underscores: {allowed}"
             )
 
 
-def _check_run(spec: ExperimentSpec, arm: str, command: click.Command, where: str) -> None:
-    sample = PlannedRun(arm, spec.tasks[0], spec.seeds[0], spec.options(arm), command)
-    if "budget" not in sample.options:
+def _check_arm(
+    arm: str, own: dict[str, Any], defaults: dict[str, Any], task_list: tuple[str, ...], seed: int, where: str
+) -> RunOptions:
+    """The arm's options as `arbo run` would hold them (on the first task: the task changes nothing the
+    model checks but the profile, checked on each), or SpecError with a sentence per bad key."""
+    given = {**defaults, **own}
+    if "budget" not in given:
         raise SpecError(f"{where}: set budget = <samples per run> at the top level or in [arms.{arm}]")
-    try:
-        argv = sample.argv()
-        command.make_context(command.name, argv)
-    except click.ClickException as exc:
-        raise SpecError(f"{where}, arm {arm!r}: {exc.format_message()}") from None
-    except SpecError as exc:
-        raise SpecError(f"{where}, arm {arm!r}: {exc}") from None
-    for task in spec.tasks:
+
+    def name(key: str) -> str:
+        return f"{key} (set at the top level)" if key in defaults and key not in own else key
+
+    problems: list[str] = []
+    run = None
+    for part in _PARTS:
+        values = {k: v for k, v in given.items() if ARM_KEYS[k] is part}
+        if part is RunOptions:
+            values = {"task": task_list[0], "seed": seed, **values}
+        try:
+            made = check(part, values, name=name, strict=True)
+        except OptionsError as exc:
+            problems += exc.problems
+            continue
+        if isinstance(made, RunOptions):
+            run = made
+    if problems or run is None:
+        raise SpecError(f"{where}, arm {arm!r}: {' '.join(problems)}")
+    for task in task_list:
         profiles = tasks.make(task).spec.profiles
-        profile = PlannedRun(arm, task, 0, spec.options(arm), command).profile
-        if profile not in profiles:
+        if run.profile not in profiles:
             raise SpecError(
-                f"{where}, arm {arm!r}: task {task!r} has no profile {profile!r}; it has {', '.join(profiles)}"
+                f"{where}, arm {arm!r}: task {task!r} has no profile {run.profile!r}; it has {', '.join(profiles)}"
             )
-
-
-def _option_args(param: click.Option, value: Any) -> list[str]:
-    flag = next(o for o in param.opts if o.startswith("--"))
-    key = flag[2:].replace("-", "_")
-    if param.is_flag:
-        if not isinstance(value, bool):
-            raise SpecError(f"{key} is a switch: set it to true or false, not {value!r}")
-        if param.secondary_opts:
-            return [flag if value else param.secondary_opts[0]]
-        return [flag] if value else []
-    if param.multiple:
-        values = value if isinstance(value, list) else [value]
-        return [word for v in values for word in (flag, _text(key, v))]
-    return [flag, _text(key, value)]
-
-
-def _text(key: str, value: Any) -> str:
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str | int | float):
-        return str(value)
-    raise SpecError(f"{key} takes one string or number, not {value!r}")
-
-
-def _default(command: click.Command, key: str) -> Any:
-    return run_options(command)[key].default
+    return run

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.runconfig import read_run_toml
 from arbo_mcp.workspace import (
     ChainBrokenError,
@@ -66,7 +67,11 @@ def read_status(key: str, root: Path, arm: str, task: str, seed: int) -> RunStat
     layout = RunLayout(root)
     if not layout.run_toml.exists():
         return status
-    config = read_run_toml(layout.run_toml)
+    try:
+        config = read_run_toml(layout.run_toml)
+    except HostError as exc:
+        status.state, status.note = FAILED, str(exc)
+        return status
     status.budget, status.max_attempts = config.budget, config.max_attempts
     try:
         observations = read_observations(layout.observations)

@@ -13,3 +13,7 @@ class UntrustedRecordError(HostError):
 
 class HostKeyError(HostError):
     """The run's key (`host/key`) is missing or unreadable, so nothing it signed can be checked."""
+
+
+class RunTomlError(HostError):
+    """A run's `run.toml` is missing, is not TOML, or does not describe a run."""

@@ -56,14 +56,16 @@ class ScheduleConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", use_attribute_docstrings=True)
 
     kind: Schedule = "alternating"
-    """`alternating` (ψ, Algorithm 1), `explore-only`, `exploit-only` or `none` (no steering at all);
-    `arbo run --schedule`. The constants below matter only to `alternating`."""
+    """The steering of each round: alternating (Algorithm 1, with --n0/--mu/--nu), always explore
+    (explore-only), always exploit (exploit-only), or none (no steering, no branch rules, one agent
+    launch for the whole budget)."""
     n0: int = Field(_N0, ge=1)
-    """Rounds that explore unconditionally at the start of the search."""
+    """Opening explore rounds: rounds that explore unconditionally at the start of the search."""
     mu: int = Field(_MU, ge=1)
-    """Consecutive rejected exploit rounds after which the schedule opens an explore burst."""
+    """Rejected exploits before a burst: consecutive rejected exploit rounds after which the schedule
+    explores again."""
     nu: int = Field(_NU, ge=1)
-    """Most rounds one explore burst may last; an accepted round ends it sooner."""
+    """Longest explore burst, in rounds; an accepted round ends it sooner."""
 
     def next_mode(self, t: int, accepted: Sequence[bool], modes: Sequence[Mode], has_incumbent: bool) -> Mode:
         """The mode of round `t` under these constants (see `next_mode`)."""

@@ -37,7 +37,7 @@ class ServerSpec:
     @classmethod
     def sandboxed(cls, run: Path, python: str = sys.executable) -> ServerSpec:
         """`arbo serve`, which starts the server in the sandbox: for clients the host did not start."""
-        return cls(command=[python, "-m", "arbo_mcp.host.cli", "serve", "--run", str(run)])
+        return cls(command=[python, "-m", "arbo_mcp.cli", "serve", "--run", str(run)])
 
     @property
     def shell_command(self) -> str:

@@ -11,27 +11,26 @@ from pathlib import Path
 
 import click
 
+from arbo_mcp.cli.run_dir import RunDir
 from arbo_mcp.host.agents import CONFIG_CLIENTS, TOKEN_ENV, AgentView, ServerSpec, mcp_config, sandbox
 from arbo_mcp.workspace import RunLayout
-from arbo_mcp.workspace.variants import Variant, read_variant
+from arbo_mcp.workspace.variants import Variant, VariantError, read_variant
 
-
-def _run_dir(run: Path) -> Path:
-    root = run.resolve()
-    if not (root / "workspace").is_dir():
-        raise click.BadParameter(f"{run} is not a run directory (it has no workspace/)", param_hint="--run")
-    return root
+RUN_HELP = "The run's directory, or its id under runs/."
 
 
 def _server(root: Path) -> ServerSpec:
     """The run's stdio server with the switches its run.toml records on its command line (in the
     sandbox the server cannot read run.toml: the host reads it here)."""
-    variant = read_variant(RunLayout(root).run_toml) or Variant()
+    try:
+        variant = read_variant(RunLayout(root).run_toml) or Variant()
+    except VariantError as exc:
+        raise click.BadParameter(str(exc), param_hint="--run") from None
     return ServerSpec.stdio(root, flags=variant.server_flags())
 
 
 @click.command("serve")
-@click.option("--run", "run", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--run", "run", required=True, type=RunDir(marker="workspace"), help=RUN_HELP)
 @click.option("--http", "address", metavar="HOST:PORT", help="Serve streamable HTTP (else stdio).")
 @click.option("--token", help=f"Bearer token for HTTP clients [default: ${TOKEN_ENV}, else generated].")
 @click.option("--allowed-origin", multiple=True, metavar="ORIGIN", help="A browser Origin to accept; repeat.")
@@ -53,7 +52,7 @@ def serve(
     choice: str,
 ):
     """Serve a run's workspace over MCP; pair with `arbo run --agent none` for a persistent agent."""
-    root = _run_dir(run)
+    root = run.resolve()
     argv = [*_server(root).command]
     if address:
         argv += ["--http", address]
@@ -80,7 +79,7 @@ def serve(
 
 @click.command("mcp-config")
 @click.option("--client", required=True, type=click.Choice(CONFIG_CLIENTS))
-@click.option("--run", "run", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.option("--run", "run", required=True, type=RunDir(marker="workspace"), help=RUN_HELP)
 @click.option("--http", "url", metavar="URL", help="The URL of a running `arbo serve --http` (else stdio).")
 @click.option(
     "--token-env",
@@ -90,6 +89,6 @@ def serve(
 )
 def mcp_config_command(client: str, run: Path, url: str | None, token_env: str) -> None:
     """Print the MCP server entry CLIENT expects for RUN, ready to paste (JSON, or TOML for codex)."""
-    root = _run_dir(run)
+    root = run.resolve()
     spec = ServerSpec(url=url, token_env=token_env) if url else ServerSpec.sandboxed(root)
     click.echo(mcp_config(client, spec), nl=False)

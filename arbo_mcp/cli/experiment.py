@@ -10,12 +10,13 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from arbo_mcp.experiments.errors import ExperimentError
+from arbo_mcp.experiments.errors import BaselineFileError, ExperimentError
 from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
 from arbo_mcp.experiments.spec import load_spec
 from arbo_mcp.experiments.status import RUNNING, read_status, status_table
+from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.tables import print_json
 
@@ -32,7 +33,20 @@ def init(file: Path, force: bool) -> None:
     """Write a commented example spec to FILE [default: experiment.toml]."""
     if file.exists() and not force:
         raise click.BadParameter(f"{file} exists: choose another name, or add --force", param_hint="FILE")
-    file.write_text(EXAMPLE)
+    folder = file.parent
+    if not folder.is_dir():
+        raise click.BadParameter(
+            f"the folder {folder} does not exist: make it first (mkdir -p {folder}), or give a FILE in a "
+            "folder that exists",
+            param_hint="FILE",
+        )
+    try:
+        file.write_text(EXAMPLE)
+    except OSError as exc:
+        raise click.BadParameter(
+            f"cannot write {file}: {exc.strerror}; give a FILE in a folder you may write to",
+            param_hint="FILE",
+        ) from None
     Console(stderr=True).print(
         f"wrote {file}: edit its arms, then `arbo experiment run {file}` (reference: docs/experiments.md)"
     )
@@ -147,35 +161,37 @@ def _shown(baseline: dict) -> str:
         return f"{baseline['score']:.4f}"
     if baseline["state"] == "failed":
         return f"failed ({baseline['failure']})"
+    if baseline["state"] == "damaged":
+        return f"damaged: {baseline['problem']}"
     return baseline["state"].replace("_", " ")
 
 
 def _baseline_states(layout: ExperimentLayout, spec) -> list[dict]:
     """Each baseline of the experiment: its key, and `measured` with its score, `failed` with the
-    failure's kind, `measuring`, or `not_measured_yet`."""
+    failure's kind, `damaged` with the problem of its file, `measuring`, or `not_measured_yet`."""
     from arbo_mcp.experiments import baselines as bl
 
     states = []
     for task, profile, seed in sorted({(r.task, r.profile, r.seed) for r in spec.runs()}):
         for which in bl.shipped_rewards(task):
             baseline = bl.Baseline(task, profile, which, seed)
-            record = bl.read(layout, baseline)
-            job = baseline.job(layout, Path())
-            state: dict = {
-                "key": baseline.key,
-                "task": task,
-                "profile": profile,
-                "seed": seed,
-                "reward": which,
-            }
-            if record is not None and record.ok:
-                state |= {"state": "measured", "score": record.score}
-            elif record is not None:
-                state |= {"state": "failed", "failure": record.error.kind}
-            else:
-                state["state"] = "measuring" if lock_is_held(job.lock) else "not_measured_yet"
-            states.append(state)
+            state = {"key": baseline.key, "task": task, "profile": profile, "seed": seed, "reward": which}
+            states.append(state | _baseline_state(layout, baseline))
     return states
+
+
+def _baseline_state(layout: ExperimentLayout, baseline) -> dict:
+    from arbo_mcp.experiments import baselines as bl
+
+    try:
+        record = bl.read(layout, baseline)
+    except BaselineFileError as exc:
+        return {"state": "damaged", "problem": str(exc)}
+    if record is not None and record.ok:
+        return {"state": "measured", "score": record.score}
+    if record is not None:
+        return {"state": "failed", "failure": record.error.kind}
+    return {"state": "measuring" if lock_is_held(baseline.job(layout, Path()).lock) else "not_measured_yet"}
 
 
 @click.command("report")
@@ -214,6 +230,6 @@ def report(
         written = write_report(
             list(paths), out=out, full_method=full_method, measure_baselines=measure_baselines, console=err
         )
-    except ExperimentError as exc:
+    except (ExperimentError, HostError) as exc:
         raise click.ClickException(str(exc)) from None
     err.print(f"report: [bold]{written / 'report.md'}[/], {written / 'report.html'}")

@@ -1,4 +1,4 @@
-"""The `arbo` command line (trusted side)."""
+"""The `arbo` command group, `arbo tasks` and `arbo evaluate`; the other commands have a module each."""
 
 from __future__ import annotations
 
@@ -17,16 +17,16 @@ from rich.progress import (
 )
 
 import tasks
-from arbo_mcp.experiments.cli import experiment, report
-from arbo_mcp.host.connect_cli import mcp_config_command, serve
+from arbo_mcp.cli.experiment import experiment, report
+from arbo_mcp.cli.run import run
+from arbo_mcp.cli.serve import mcp_config_command, serve
+from arbo_mcp.cli.summary import summary
+from arbo_mcp.cli.validate import validate
+from arbo_mcp.cli.view import view
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.recording import evaluation_recording
 from arbo_mcp.host.rerun_options import RerunOptions, rerun_options
-from arbo_mcp.host.run_cli import run
-from arbo_mcp.host.summary_cli import summary
 from arbo_mcp.host.tables import listing, print_json, print_table, stdout_console
-from arbo_mcp.host.validate_cli import validate
-from arbo_mcp.host.view_cli import view
 from tasks.rollout import view_of
 
 err = Console(stderr=True)
@@ -222,7 +222,3 @@ def _print_result(result, key: str) -> None:
         f"{result.seconds:.1f} s ({result.train_seconds:.1f} s training, {result.score_seconds:.1f} s scoring), "
         f"seed {result.seed}, profile {result.profile}, sandbox {result.isolation or 'n/a'}, code {result.code_sha[:12]}"
     )
-
-
-if __name__ == "__main__":
-    main()

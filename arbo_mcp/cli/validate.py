@@ -11,6 +11,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 import tasks
+from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
+from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.tables import listing, print_table, stdout_console
 from arbo_mcp.host.validate import (
     NoIncumbentError,
@@ -34,7 +36,7 @@ def _seeds(_ctx: click.Context, _param: click.Parameter, value: str) -> list[int
 
 
 @click.command("validate")
-@click.argument("run_dir", metavar="RUN", type=click.Path(path_type=Path))
+@click.argument("run_dir", metavar="RUN", type=RunDir())
 @click.option(
     "--seeds",
     default="1-5",
@@ -47,13 +49,7 @@ def _seeds(_ctx: click.Context, _param: click.Parameter, value: str) -> list[int
     type=click.IntRange(min=1),
     help="Seeds trained at once [default: one per CPU, at most one per seed].",
 )
-@click.option(
-    "--runs-dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Where to look for RUN when it is a run id rather than a path.",
-)
+@runs_dir_option
 @click.option(
     "--json", "as_json", is_flag=True, help="Print the result (validation.json's content) on stdout."
 )
@@ -64,10 +60,7 @@ def validate(run_dir: Path, seeds: list[int], workers: int | None, runs_dir: Pat
     The code is read from the incumbent's commit. Results go to RUN/host/validation.json. A seed
     whose training fails is reported with its named failure and left out of the statistics.
     """
-    root = run_dir if (run_dir / "run.toml").exists() else runs_dir / run_dir
-    if not (root / "run.toml").is_file():
-        raise click.BadParameter(f"{run_dir} is not a run directory (no run.toml)", param_hint="RUN")
-    layout = RunLayout(root.resolve())
+    layout = RunLayout(run_dir.resolve())
     try:
         incumbent, _ = find_incumbent(layout)
     except NoIncumbentError:
@@ -75,7 +68,7 @@ def validate(run_dir: Path, seeds: list[int], workers: int | None, runs_dir: Pat
             f"{run_dir} has no incumbent yet: no candidate has scored. Run `arbo run` first "
             f"(or `arbo run --resume {run_dir}` to continue it)."
         ) from None
-    except (NotARunError, ValidationError, WorkspaceError) as exc:
+    except (HostError, NotARunError, ValidationError, WorkspaceError) as exc:
         raise click.ClickException(str(exc)) from None
     err = Console(stderr=True)
     err.print(
@@ -94,7 +87,7 @@ def validate(run_dir: Path, seeds: list[int], workers: int | None, runs_dir: Pat
                 workers=workers,
                 progress=lambda seed, done, total: bar.update(jobs[seed], completed=done, total=total),
             )
-        except (ValidationError, WorkspaceError) as exc:
+        except (HostError, ValidationError, WorkspaceError) as exc:
             raise click.ClickException(str(exc)) from None
     if as_json:
         sys.stdout.write(result.model_dump_json(indent=2) + "\n")
@@ -135,7 +128,3 @@ def summary_line(result: ValidationResult) -> str:
         f"min {result.min:.4f}, max {result.max:.4f} over {result.scored}/{n} seeds{failed}; "
         f"search score {result.incumbent.search_score:.4f} with seed {result.incumbent.search_seed}"
     )
-
-
-if __name__ == "__main__":
-    validate()

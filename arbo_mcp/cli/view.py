@@ -9,18 +9,8 @@ from pathlib import Path
 
 import click
 
+from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
 from arbo_mcp.host.recording import fold, recording_file, segment_dir
-
-
-def _run_dir(run: Path, runs_dir: Path) -> Path:
-    for candidate in (run, runs_dir / run):
-        if (candidate / "run.toml").exists():
-            return candidate
-    raise click.BadParameter(
-        f"{run} is not a run directory (no run.toml there or under {runs_dir}); "
-        "give the run's folder, its id under --runs-dir, or a .rrd file",
-        param_hint="RUN",
-    )
 
 
 def _fold_leftovers(root: Path) -> None:
@@ -28,12 +18,16 @@ def _fold_leftovers(root: Path) -> None:
     if not any(segment_dir(root).glob("*.rrd")):
         return
     import tasks
+    from arbo_mcp.host.errors import HostError
     from arbo_mcp.host.runconfig import read_run_toml
     from arbo_mcp.workspace import ObservationLog, RunLayout
     from tasks.rollout import view_of
 
     layout = RunLayout(root)
-    config = read_run_toml(layout.run_toml)
+    try:
+        config = read_run_toml(layout.run_toml)
+    except HostError as exc:
+        raise click.ClickException(str(exc)) from None
     task = tasks.make(config.task)
     fold(
         recording_file(root),
@@ -52,14 +46,8 @@ def has_display() -> bool:
 
 
 @click.command("view")
-@click.argument("run", type=click.Path(path_type=Path))
-@click.option(
-    "--runs-dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Folder that holds the run directories.",
-)
+@click.argument("run", type=RunDir(recording=True))
+@runs_dir_option
 @click.option(
     "--web",
     "web_port",
@@ -71,7 +59,7 @@ def view(run: Path, runs_dir: Path, web_port: int | None) -> None:
     if run.suffix == ".rrd" and run.is_file():
         file = run
     else:
-        root = _run_dir(run, runs_dir)
+        root = run
         _fold_leftovers(root)
         file = recording_file(root)
         if not file.exists():

@@ -12,6 +12,8 @@ from typing import Any
 import click
 from rich.table import Table
 
+from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
+from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.loop import incumbent_of
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
 from arbo_mcp.host.tables import listing, print_json, print_table, stdout_console
@@ -20,34 +22,19 @@ from arbo_mcp.workspace import Incumbent, Observation, ObservationLog, RunLayout
 __all__ = ["extract_command", "incumbent_line", "summary", "summary_table", "tokens_line"]
 
 
-def run_root(run: Path, runs_dir: Path) -> Path:
-    """The run directory RUN names: a path, or a run id under `runs_dir`."""
-    for candidate in (run, runs_dir / run):
-        if (candidate / "run.toml").is_file():
-            return candidate
-    raise click.BadParameter(
-        f"{run} is not a run directory (no run.toml there or under {runs_dir}): give the run's folder "
-        "(runs/<run-id>) or its id",
-        param_hint="RUN",
-    )
-
-
 @click.command("summary")
-@click.argument("run", type=click.Path(path_type=Path))
-@click.option(
-    "--runs-dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("runs"),
-    show_default=True,
-    help="Where to look for RUN when it is a run id rather than a path.",
-)
+@click.argument("run", type=RunDir())
+@runs_dir_option
 @click.option("--json", "as_json", is_flag=True, help="Print the rounds and the incumbent as JSON.")
 def summary(run: Path, runs_dir: Path, as_json: bool) -> None:
     """Print RUN's rounds (mode, decision, best score, budget, branch, commit, events) and its incumbent,
     with the command that takes the incumbent's reward file out of the workspace's git history."""
-    root = run_root(run, runs_dir)
+    root = run
     layout = RunLayout(root)
-    config = read_run_toml(layout.run_toml)
+    try:
+        config = read_run_toml(layout.run_toml)
+    except HostError as error:
+        raise click.ClickException(str(error)) from None
     try:
         observations = ObservationLog(layout.observations).read()
     except (WorkspaceError, OSError) as error:
