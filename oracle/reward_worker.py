@@ -31,7 +31,7 @@ import sys
 import traceback
 
 OK, FAILURE, VALUES = 0, 1, 2
-TERM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+TERM_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")  # matched whole: fullmatch
 MAX_TERMS = 32
 # Modules loaded before privileges are dropped: the interpreter's own files may be unreadable to the
 # unprivileged user afterwards (a Python under /root, say), so a reward can import these and numpy only.
@@ -96,7 +96,7 @@ def check_names(terms):
     if len(terms) > MAX_TERMS:
         raise Failure("contract", f"at most {MAX_TERMS} terms, got {len(terms)}")
     for name in terms:
-        if not isinstance(name, str) or not TERM_NAME.match(name):
+        if not isinstance(name, str) or not TERM_NAME.fullmatch(name):
             raise Failure("contract", f"term name {name!r} must be an identifier of at most 64 characters")
     return list(terms)
 

@@ -467,6 +467,10 @@ def test_a_reply_outside_the_module_form_is_refused_with_what_is_wrong():
         parse_modular("WEIGHTS = dict(effort=1.0)\ndef effort(state, action, p):\n    return 0\n")
     with pytest.raises(ModuleFormatError, match="identifier"):
         parse_modular('WEIGHTS = {"compute_reward": 1.0}\n')
+    with pytest.raises(ModuleFormatError, match="identifier"):
+        parse_modular(
+            'WEIGHTS = {"effort\\n": 1.0}\nPARAMS = {}\ndef effort(state, action, p):\n    return 0\n'
+        )
 
 
 def test_critic_labels_count_only_where_every_metric_agrees_and_half_the_critics_vote():

@@ -186,6 +186,7 @@ BAD_OUTPUTS = [
     pytest.param((np.zeros(2), {}), "real number", id="an-array-total"),
     pytest.param((1.0, {"1a": 1.0}), "identifier", id="a-term-name-not-an-identifier"),
     pytest.param((1.0, {"a b": 1.0}), "identifier", id="a-term-name-with-a-space"),
+    pytest.param((1.0, {"a\n": 1.0}), "identifier", id="a-term-name-ending-in-a-newline"),
     pytest.param((1.0, {"a": None}), "real number", id="a-none-term"),
     pytest.param((1.0, {f"t{i}": 0.0 for i in range(33)}), "at most 32 terms", id="too-many-terms"),
 ]

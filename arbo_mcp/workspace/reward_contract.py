@@ -35,7 +35,8 @@ __all__ = [
 
 REWARD_FUNCTION = "compute_reward"
 SIGNATURE = "compute_reward(state, action) -> (total, {term: value})"
-TERM_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+TERM_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+"""A term's name, matched whole (`fullmatch`: `$` would let a trailing newline through)."""
 MAX_TERMS = 32
 
 
@@ -143,7 +144,7 @@ def check_output(value: object) -> tuple[float, dict[str, float]]:
         raise ContractViolation(f"at most {MAX_TERMS} terms, got {len(terms)}")
     out: dict[str, float] = {}
     for name, term in terms.items():
-        if not isinstance(name, str) or not TERM_NAME.match(name):
+        if not isinstance(name, str) or not TERM_NAME.fullmatch(name):
             raise ContractViolation(f"term name {name!r} must be an identifier of at most 64 characters")
         out[name] = _real(term, f"term {name!r}")
     return total, out

@@ -21,7 +21,7 @@ from clients.baselines.errors import ModuleFormatError
 __all__ = ["Critic", "ModularReward", "crossover", "parse_critic", "parse_modular"]
 
 RESERVED = frozenset({"compute_reward", "PARAMS", "WEIGHTS", "METRICS", "measure", "_MODULES", "np", "math"})
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")  # matched whole: fullmatch
 _BLOCK = re.compile(r"```(?:python|py)?[ \t]*\n(.*?)```", re.DOTALL)
 
 HEADER = (
@@ -120,7 +120,7 @@ def parse_modular(reply: str) -> ModularReward:
     if not isinstance(reward.params, dict):
         raise ModuleFormatError("PARAMS must map each module's name to a dict of its parameters")
     for name, weight in reward.weights.items():
-        if not isinstance(name, str) or not _NAME.match(name) or name in RESERVED:
+        if not isinstance(name, str) or not _NAME.fullmatch(name) or name in RESERVED:
             raise ModuleFormatError(f"module name {name!r} must be an identifier of at most 64 characters")
         if not isinstance(weight, int | float) or isinstance(weight, bool):
             raise ModuleFormatError(f"the weight of {name} must be a number")
