@@ -1,1 +1,1 @@
-"""The trusted host: schedule, round loop, budget, journal and the `arbo` command line."""
+"""The trusted host: a run's options and run.toml, schedule, round loop, budget, journal, agent launch."""

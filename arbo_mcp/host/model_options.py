@@ -33,11 +33,13 @@ from pydantic import BaseModel, ValidationError, ValidationInfo
 from pydantic.fields import FieldInfo
 
 __all__ = [
+    "NAMING",
     "Option",
     "OptionField",
     "OptionsError",
     "argv",
     "check",
+    "describe",
     "flag_of",
     "nest",
     "option_fields",
@@ -97,10 +99,6 @@ class OptionField:
         return _without_none(self.info.annotation)
 
     @property
-    def optional(self) -> bool:
-        return type(None) in typing.get_args(self.info.annotation)
-
-    @property
     def repeated(self) -> bool:
         return typing.get_origin(self.annotation) is list
 
@@ -113,12 +111,8 @@ class OptionField:
         return typing.get_args(self.annotation) if typing.get_origin(self.annotation) is Literal else ()
 
     @property
-    def required(self) -> bool:
-        """No default: the caller must give it (a computed default counts as one)."""
-        return self.info.is_required() and self.option.computed_default is None
-
-    @property
     def default(self) -> Any:
+        """The field's default, None where it has none (or a validator computes it)."""
         return None if self.info.is_required() else self.info.get_default(call_default_factory=True)
 
     @property
@@ -130,10 +124,6 @@ class OptionField:
                 if isinstance(meta, annotated_types.BaseMetadata) and getattr(meta, name, None) is not None:
                     found[name] = getattr(meta, name)
         return found
-
-    @property
-    def finite(self) -> bool:
-        return any(getattr(m, "allow_inf_nan", True) is False for m in self.info.metadata)
 
 
 def flag_of(key: str) -> str:
