@@ -347,24 +347,6 @@ def test_experiment_status_shows_a_run_with_a_damaged_run_toml_as_failed_saying_
     assert "is not a run's frozen configuration (it cannot be read as TOML" in row["note"]
 
 
-def test_a_damaged_kept_baseline_is_shown_as_damaged_saying_what_to_do(tmp_path):
-    root = tmp_path / "e"
-    root.mkdir()
-    (root / "spec.toml").write_text(
-        'name = "e"\ntask = "reacher"\nseeds = [0]\nprofile = "quick"\nbudget = 2\n[arms.a]\nagent = "scripted"\n'
-    )
-    (root / "plan.json").write_text("{}")
-    kept = root / "baselines" / "reacher" / "quick" / "reference-s0.json"
-    kept.parent.mkdir(parents=True)
-    kept.write_text('{"file": "reference_reward.py"')
-    result = invoke("experiment", "status", str(root), "--json")
-    assert result.exit_code == 0, result.output
-    reference = next(b for b in json.loads(result.output)["baselines"] if b["reward"] == "reference")
-    assert reference["state"] == "damaged"
-    assert f"{kept} is not a kept baseline result" in reference["problem"]
-    assert "delete it" in reference["problem"]
-
-
 def test_resume_refuses_a_run_that_spent_more_than_its_run_toml_allows_and_changes_nothing(tmp_path):
     root = made_run(tmp_path / "runs" / "r", budget=1, max_attempts=4)
     ObservationLog(RunLayout(root).observations).append(observation(1))  # 2 samples against a budget of 1

@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 from rich.console import Console
 
-from arbo_mcp.experiments.errors import BaselineFileError, ExperimentError
+from arbo_mcp.experiments.errors import ExperimentError
 from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
@@ -161,37 +161,35 @@ def _shown(baseline: dict) -> str:
         return f"{baseline['score']:.4f}"
     if baseline["state"] == "failed":
         return f"failed ({baseline['failure']})"
-    if baseline["state"] == "damaged":
-        return f"damaged: {baseline['problem']}"
     return baseline["state"].replace("_", " ")
 
 
 def _baseline_states(layout: ExperimentLayout, spec) -> list[dict]:
     """Each baseline of the experiment: its key, and `measured` with its score, `failed` with the
-    failure's kind, `damaged` with the problem of its file, `measuring`, or `not_measured_yet`."""
+    failure's kind, `measuring`, or `not_measured_yet`."""
     from arbo_mcp.experiments import baselines as bl
 
     states = []
     for task, profile, seed in sorted({(r.task, r.profile, r.seed) for r in spec.runs()}):
         for which in bl.shipped_rewards(task):
             baseline = bl.Baseline(task, profile, which, seed)
-            state = {"key": baseline.key, "task": task, "profile": profile, "seed": seed, "reward": which}
-            states.append(state | _baseline_state(layout, baseline))
+            record = bl.read(layout, baseline)
+            job = baseline.job(layout, Path())
+            state: dict = {
+                "key": baseline.key,
+                "task": task,
+                "profile": profile,
+                "seed": seed,
+                "reward": which,
+            }
+            if record is not None and record.ok:
+                state |= {"state": "measured", "score": record.score}
+            elif record is not None:
+                state |= {"state": "failed", "failure": record.error.kind}
+            else:
+                state["state"] = "measuring" if lock_is_held(job.lock) else "not_measured_yet"
+            states.append(state)
     return states
-
-
-def _baseline_state(layout: ExperimentLayout, baseline) -> dict:
-    from arbo_mcp.experiments import baselines as bl
-
-    try:
-        record = bl.read(layout, baseline)
-    except BaselineFileError as exc:
-        return {"state": "damaged", "problem": str(exc)}
-    if record is not None and record.ok:
-        return {"state": "measured", "score": record.score}
-    if record is not None:
-        return {"state": "failed", "failure": record.error.kind}
-    return {"state": "measuring" if lock_is_held(baseline.job(layout, Path()).lock) else "not_measured_yet"}
 
 
 @click.command("report")

@@ -5,7 +5,6 @@ observation logs and the kept results of the tasks' shipped rewards. See docs/ex
 """
 
 from arbo_mcp.experiments.errors import (
-    BaselineFileError,
     ClusterError,
     ExperimentBusyError,
     ExperimentError,
@@ -17,7 +16,6 @@ from arbo_mcp.experiments.spec import ARM_KEYS, ExperimentSpec, PlannedRun, load
 
 __all__ = [
     "ARM_KEYS",
-    "BaselineFileError",
     "ClusterError",
     "ExperimentBusyError",
     "ExperimentError",

@@ -16,7 +16,6 @@ from pathlib import Path
 from pydantic import ValidationError
 
 import tasks
-from arbo_mcp.experiments.errors import BaselineFileError
 from arbo_mcp.experiments.launch import Job
 from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.workspace import CandidateRecord
@@ -84,18 +83,12 @@ def needed(layout: ExperimentLayout, runs: list[tuple[str, str, int]]) -> list[t
 
 
 def read(layout: ExperimentLayout, baseline: Baseline) -> CandidateRecord | None:
-    """The kept result, or None if it was never measured; BaselineFileError if the file is damaged."""
+    """The kept result, or None if it was never measured."""
     path = layout.baseline(baseline.task, baseline.profile, baseline.which, baseline.seed)
     try:
         return CandidateRecord.model_validate_json(path.read_bytes())
     except FileNotFoundError:
         return None
-    except (OSError, ValidationError) as exc:
-        why = exc.strerror if isinstance(exc, OSError) else f"{exc.error_count()} fields do not validate"
-        raise BaselineFileError(
-            f"{path} is not a kept baseline result ({why}): delete it, and `arbo experiment run` or "
-            "`arbo report` measures that baseline again"
-        ) from None
 
 
 def keep(layout: ExperimentLayout, baseline: Baseline, job: Job) -> CandidateRecord:

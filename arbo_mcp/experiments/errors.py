@@ -21,7 +21,3 @@ class ReportError(ExperimentError):
 
 class ClusterError(ExperimentError):
     """The Ray cluster the experiment should train on cannot be reached or has no CPUs."""
-
-
-class BaselineFileError(ExperimentError):
-    """A kept baseline result cannot be read back (damaged or not a result)."""
