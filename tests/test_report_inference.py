@@ -396,5 +396,7 @@ def test_an_agent_label_with_dollar_signs_is_drawn_as_text(tmp_path):
 def test_a_corrupt_run_toml_is_a_sentence(tmp_path):
     layout = experiment(tmp_path / "exp", {"full": {"reacher": [0.9]}})
     (layout.run_root("full/reacher-s0") / "run.toml").write_text("task = [unclosed")
-    with pytest.raises(ReportError, match=r"run\.toml cannot be read as a run's configuration .*restore it"):
+    with pytest.raises(
+        ReportError, match=r"run\.toml is not a run's frozen configuration .*restore it.*report the others"
+    ):
         write_report([layout.root], measure_baselines=False)

@@ -12,9 +12,10 @@ from arbo_mcp.experiments.errors import (
     SpecError,
 )
 from arbo_mcp.experiments.layout import ExperimentLayout
-from arbo_mcp.experiments.spec import ExperimentSpec, PlannedRun, load_spec, parse_spec, run_options
+from arbo_mcp.experiments.spec import ARM_KEYS, ExperimentSpec, PlannedRun, load_spec, parse_spec
 
 __all__ = [
+    "ARM_KEYS",
     "ClusterError",
     "ExperimentBusyError",
     "ExperimentError",
@@ -25,5 +26,4 @@ __all__ = [
     "SpecError",
     "load_spec",
     "parse_spec",
-    "run_options",
 ]

@@ -59,7 +59,7 @@ class Baseline:
         if self.which == UNTRAINED:
             module, argv = "oracle.untrained", where
         else:
-            module, argv = "arbo_mcp.host.cli", ["evaluate", str(file), *where, "--json", "--no-rerun"]
+            module, argv = "arbo_mcp.cli", ["evaluate", str(file), *where, "--json", "--no-rerun"]
         return Job(
             key=self.key,
             argv=argv,

@@ -16,15 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from pydantic import ValidationError
-
 import tasks
 from arbo_mcp.experiments import baselines as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
 from arbo_mcp.experiments.report.validation import read_validation, unusable
 from arbo_mcp.experiments.signing import read_reference_point
-from arbo_mcp.host.errors import HostKeyError, UntrustedRecordError
+from arbo_mcp.host.errors import HostKeyError, RunTomlError, UntrustedRecordError
 from arbo_mcp.host.provenance import verified_observations
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
 from arbo_mcp.host.validate import ValidationResult
@@ -251,12 +249,8 @@ def _read(root: Path, arm: str) -> Run:
 def _config(layout: RunLayout) -> RunConfig:
     try:
         return read_run_toml(layout.run_toml)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, ValidationError) as exc:
-        detail = str(exc).splitlines()[0]
-        raise ReportError(
-            f"{layout.run_toml} cannot be read as a run's configuration ({detail}): restore it from a backup, "
-            "or move the run out of the way to report the others"
-        ) from None
+    except RunTomlError as exc:  # its sentence says how to restore it
+        raise ReportError(f"{exc} Or move the run out of the way to report the others.") from None
 
 
 def _spec_arms(spec: Path) -> tuple[list[str], str | None]:

@@ -33,7 +33,20 @@ def init(file: Path, force: bool) -> None:
     """Write a commented example spec to FILE [default: experiment.toml]."""
     if file.exists() and not force:
         raise click.BadParameter(f"{file} exists: choose another name, or add --force", param_hint="FILE")
-    file.write_text(EXAMPLE)
+    folder = file.parent
+    if not folder.is_dir():
+        raise click.BadParameter(
+            f"the folder {folder} does not exist: make it first (mkdir -p {folder}), or give a FILE in a "
+            "folder that exists",
+            param_hint="FILE",
+        )
+    try:
+        file.write_text(EXAMPLE)
+    except OSError as exc:
+        raise click.BadParameter(
+            f"cannot write {file}: {exc.strerror}; give a FILE in a folder you may write to",
+            param_hint="FILE",
+        ) from None
     Console(stderr=True).print(
         f"wrote {file}: edit its arms, then `arbo experiment run {file}` (reference: docs/experiments.md)"
     )
@@ -219,6 +232,6 @@ def report(
         written = write_report(
             list(paths), out=out, full_method=full_method, measure_baselines=measure_baselines, console=err
         )
-    except ExperimentError as exc:
+    except (ExperimentError, HostError) as exc:
         raise click.ClickException(str(exc)) from None
     err.print(f"report: [bold]{written / 'report.md'}[/], {written / 'report.html'}")
