@@ -1,5 +1,6 @@
-"""The README and docs/ stay true: the quickstart's commands parse, every relative link resolves, the
-MCP server page is what its generator writes, and commands have one spelling."""
+"""The README and docs/ stay true: every `arbo` command in a shell block parses against the real CLI (its
+subcommand and flags exist, its values are of the option's type and among its choices), every relative
+link resolves, the MCP server page is what its generator writes, and commands have one spelling."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import shlex
 import sys
 from pathlib import Path
 
+import click
 import pytest
 from click.testing import CliRunner
 
@@ -42,6 +44,106 @@ def test_every_quickstart_command_parses_with_its_options(words):
     result = CliRunner().invoke(arbo, [*words, "--help"])
     assert result.exit_code == 0, result.output
     assert "Usage:" in result.output
+
+
+SHELL_BLOCK = re.compile(r"```(?:sh|bash|shell|console)\n(.*?)```", flags=re.S)
+ENV_PREFIX = re.compile(r"^(?:[A-Z_][A-Z0-9_]*=\S+\s+)+")
+
+
+def shell_commands() -> list[tuple[str, list[str]]]:
+    """Every `arbo`/`arbo-mcp` command line of the shell blocks of README and docs/, as (page, words).
+    A line that elides its options with `...` shows a fragment, not a command, and is left out."""
+    found = []
+    for page in PAGES:
+        for block in SHELL_BLOCK.findall(page.read_text()):
+            for line in block.replace("\\\n", " ").splitlines():
+                line = ENV_PREFIX.sub("", line.strip().removeprefix("$ "))
+                if " -- " in line and line.startswith("nsenter"):
+                    line = line.split(" -- ", 1)[1].strip()  # a command run in another namespace
+                if not re.match(r"arbo(-mcp)?\s", line) or "..." in line:
+                    continue
+                words = shlex.split(line, comments=True)
+                found.append((str(page.relative_to(ROOT)), [w for w in words if w != "&"]))
+    return found
+
+
+def _leaf(words: list[str]) -> tuple[click.Command, list[str], str]:
+    command, rest, path = arbo, words, "arbo"
+    while isinstance(command, click.Group):
+        assert rest, f"`{path}` needs a subcommand"
+        sub = command.get_command(click.Context(command), rest[0])
+        assert sub is not None, f"`{path}` has no subcommand {rest[0]!r}"
+        command, rest, path = sub, rest[1:], f"{path} {rest[0]}"
+    return command, rest, path
+
+
+def _check_value(param: click.Parameter, value: str, path: str) -> None:
+    kind = param.type
+    if isinstance(kind, click.Path | click.File | click.types.StringParamType):
+        return  # placeholders such as runs/<run-id> stand for a path the reader has
+    if "<" in value or value.isupper():
+        return  # a placeholder (<name>, HEAD_IP:6379, MODEL) for the reader's own value
+    try:
+        kind.convert(value, param, click.Context(arbo))
+    except click.BadParameter as exc:
+        raise AssertionError(
+            f"`{path}`: {value!r} is not a valid {param.name}: {exc.format_message()}"
+        ) from None
+
+
+def check_arbo_command(words: list[str]) -> None:
+    """Parse `words` (after `arbo`) as the CLI would, without running the command."""
+    command, args, path = _leaf(words)
+    ctx = click.Context(command, info_name=path)
+    parser = command.make_parser(ctx)
+    try:
+        values, extra, _ = parser.parse_args(args=list(args))
+    except click.UsageError as exc:
+        raise AssertionError(f"`{path} {shlex.join(args)}`: {exc.format_message()}") from None
+    arguments = [p for p in command.params if isinstance(p, click.Argument)]
+    assert len(extra) <= sum(a.nargs if a.nargs > 0 else len(extra) for a in arguments), (
+        f"`{path}` takes no argument {extra}"
+    )
+    for param in command.params:
+        given = values.get(param.name)
+        if given is None or isinstance(param, click.Argument) or getattr(param, "is_flag", False):
+            continue
+        for value in given if isinstance(given, list | tuple) else [given]:
+            _check_value(param, str(value), path)
+
+
+def test_the_pages_show_arbo_commands_to_check():
+    assert len(shell_commands()) > 40  # the extraction still finds the pages' commands
+
+
+@pytest.mark.parametrize(
+    ("page", "words"), shell_commands(), ids=lambda v: v if isinstance(v, str) else " ".join(v)[:60]
+)
+def test_every_arbo_command_in_the_docs_parses_against_the_real_cli(page, words):
+    if words[0] == "arbo-mcp":
+        from arbo_mcp.server.cli import make_parser
+
+        parser = make_parser()
+        parser.error = lambda message: pytest.fail(f"{page}: `{shlex.join(words)}`: {message}")
+        parser.parse_args(words[1:])
+        return
+    check_arbo_command(words[1:])
+
+
+@pytest.mark.parametrize(
+    ("words", "wrong"),
+    [
+        (["run", "--task", "reacher", "--bogus", "1"], "No such option"),
+        (["run", "--history", "no-beliefs"], "no-beliefs"),
+        (["run", "--budget", "many"], "many"),
+        (["runn", "--task", "reacher"], "no subcommand"),
+        (["experiment", "stat", "x"], "no subcommand"),
+        (["view", "runs/x", "--web"], "requires an argument"),
+    ],
+)
+def test_the_command_check_catches_an_unknown_flag_a_bad_choice_and_a_missing_value(words, wrong):
+    with pytest.raises(AssertionError, match=wrong):
+        check_arbo_command(words)
 
 
 def _anchors(page: Path) -> set[str]:
