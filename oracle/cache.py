@@ -9,19 +9,18 @@ its own key (the one it signs its journal with); a cache used outside a run keep
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import hmac
 import os
 import secrets
 import stat
-import tempfile
 import threading
 from collections.abc import Container
 from pathlib import Path
 
 from pydantic import ValidationError
 
+from arbo_mcp.shared.atomic import write_atomic
 from oracle.errors import CACHEABLE_FAILURES
 from oracle.results import CandidateResult
 
@@ -83,15 +82,7 @@ class ResultCache:
         self.root.mkdir(parents=True, exist_ok=True)
         path = self._path(result.task, result.profile, result.seed, result.code_sha)
         payload = result.model_dump_json().encode()
-        fd, tmp = tempfile.mkstemp(dir=self.root, prefix=".tmp-")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                f.write(self._sign(path.name, payload).encode() + b"\n" + payload)
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise
+        write_atomic(path, self._sign(path.name, payload).encode() + b"\n" + payload, mode=0o600)
         return True
 
     def _sign(self, name: str, payload: bytes) -> str:

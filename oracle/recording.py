@@ -30,6 +30,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from arbo_mcp.shared.atomic import write_atomic
+
 APPLICATION_ID = "arbo"
 SEGMENT_SUFFIX = ".rrd"
 LIVE_EVERY = 2.0
@@ -146,16 +148,6 @@ def render(recording_id: str, ops: Sequence[Callable[[Any], None]]) -> bytes:
         for op in ops:
             op(stream)
         return out.read(flush=True) or b""
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write beside `path`, then rename over it: a reader sees the old file or the new, never a torn one."""
-    partial = path.with_name(f".{path.name}.partial")
-    with partial.open("wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(partial, path)
 
 
 def write_segment(

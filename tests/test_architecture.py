@@ -47,8 +47,10 @@ HEAVY = frozenset(
 )
 """Packages the agent side must never load: ours on the trusted side, the RL stack, simulators, Rerun."""
 
+SHARED = "arbo_mcp.shared"
+"""The leaf every side may import: the records' vocabulary, the usage line, the atomic write."""
 AGENT_SIDE = ("arbo_mcp.workspace", "arbo_mcp.server")
-AGENT_SIDE_MAY_IMPORT = ("arbo_mcp", *AGENT_SIDE)
+AGENT_SIDE_MAY_IMPORT = ("arbo_mcp", *AGENT_SIDE, SHARED)
 """The only modules of ours the agent side may import (`arbo_mcp` itself is the version string)."""
 
 

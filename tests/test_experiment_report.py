@@ -19,8 +19,8 @@ from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.experiments.report import write_report
 from arbo_mcp.experiments.runner import measure
 from arbo_mcp.host.runconfig import RunConfig, write_run_toml
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace import CandidateRecord, Observation, ObservationLog, RunLayout
-from arbo_mcp.workspace._atomic import write_atomic
 
 SHA = "a" * 40
 

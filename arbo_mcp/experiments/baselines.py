@@ -18,8 +18,8 @@ from pydantic import ValidationError
 import tasks
 from arbo_mcp.experiments.launch import Job
 from arbo_mcp.experiments.layout import ExperimentLayout
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace import CandidateRecord
-from arbo_mcp.workspace._atomic import write_atomic
 
 REFERENCE, SPARSE, UNTRAINED = "reference", "sparse", "untrained"
 SECOND = (SPARSE, UNTRAINED)

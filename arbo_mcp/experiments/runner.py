@@ -45,7 +45,7 @@ from arbo_mcp.experiments.status import (
     started,
     status_table,
 )
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 
 POLL_S = 1.0
 STOP_GRACE_S = 60.0

@@ -34,8 +34,8 @@ from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from arbo_mcp.host.errors import UntrustedRecordError
 from arbo_mcp.host.key import ZERO_MAC, sign, verify
+from arbo_mcp.shared.atomic import fsync_dir, write_atomic
 from arbo_mcp.workspace import CandidateRecord, HostEvent, Mode, TokenUsage
-from arbo_mcp.workspace._atomic import fsync_dir, write_atomic
 
 _ENTRY = ConfigDict(frozen=True, extra="forbid", ser_json_inf_nan="strings")
 _MAC = re.compile(rb',"mac":"([0-9a-f]{64})"\}$')

@@ -19,6 +19,7 @@ from typing import Any
 from rich.console import Console
 
 from arbo_mcp.host.rerun_options import RerunOptions
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace import Observation
 
 RECORDING_FILE = "recording.rrd"
@@ -163,7 +164,7 @@ def fold(
     """Rewrite `file` from itself (less `/search`), the segments and `/search` from `observations`."""
     import rerun as rr
 
-    from oracle.recording import read_chunks, render, send_blueprint, write_atomic
+    from oracle.recording import read_chunks, render, send_blueprint
 
     segments.mkdir(parents=True, exist_ok=True)
     with _locked(segments / ".fold.lock"):

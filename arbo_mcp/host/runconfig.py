@@ -11,7 +11,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from arbo_mcp.host.schedule import ScheduleConfig
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace.variants import History, Variant
 from clients import baselines
 

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 import tasks
 from arbo_mcp.host.runconfig import read_run_toml
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace import (
     CandidateError,
     ObservationLog,
@@ -32,7 +33,6 @@ from arbo_mcp.workspace import (
     WorkspaceError,
     WorkspaceRepo,
 )
-from arbo_mcp.workspace._atomic import write_atomic
 
 if TYPE_CHECKING:
     from oracle import SandboxLimits

@@ -17,13 +17,13 @@ import os
 import selectors
 import signal
 import subprocess
-import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 from arbo_mcp.server.guard import GuardError
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace.reward_contract import ContractViolation, check_source
 
 MAX_READ_LINES = 2000
@@ -133,18 +133,7 @@ def write_file(target: Path, text: str) -> bool:
     """Write `text` to `target` atomically (temp file, then `os.replace`); True if it replaced a file."""
     target.parent.mkdir(exist_ok=True)
     existed = target.exists()
-    fd, temp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as out:
-            out.write(text)
-            out.flush()
-            os.fsync(out.fileno())
-        os.chmod(temp, 0o644)
-        os.replace(temp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(temp)
-        raise
+    write_atomic(target, text.encode("utf-8"), mode=0o644)
     return existed
 
 

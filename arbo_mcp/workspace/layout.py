@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace.errors import RoundFileError
 from arbo_mcp.workspace.records import RoundState
 

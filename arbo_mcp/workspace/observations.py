@@ -28,7 +28,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from arbo_mcp.workspace._atomic import fsync_dir, write_atomic
+from arbo_mcp.shared.atomic import fsync_dir, write_atomic
 from arbo_mcp.workspace.errors import ChainBrokenError, ObservationLogError
 from arbo_mcp.workspace.records import Observation
 

@@ -10,13 +10,12 @@ chose (`decisions`), and the calls and tokens each run of the proposer spent, by
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from arbo_mcp.shared.atomic import write_atomic
 from clients.baselines.usage import Role, RoleUsage
 
 __all__ = ["STATE_FILE", "BaselineState", "LedgerEntry", "Pending", "Proposal", "StateStore"]
@@ -85,18 +84,4 @@ class StateStore:
     def save(self, state: BaselineState) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
         data = json.dumps(state.model_dump(mode="json"), indent=1).encode()
-        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".state-", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as out:
-                out.write(data)
-                out.flush()
-                os.fsync(out.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        directory = os.open(self.folder, os.O_RDONLY)
-        try:
-            os.fsync(directory)
-        finally:
-            os.close(directory)
+        write_atomic(self.path, data, mode=0o600)

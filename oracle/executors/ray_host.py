@@ -30,11 +30,12 @@ from pathlib import Path
 
 from pydantic import TypeAdapter
 
+from arbo_mcp.shared.atomic import write_atomic
 from oracle.errors import ExecutorUnavailable
 from oracle.evaluation import Progress, _child_env, profile_label
 from oracle.executors.jobs import CandidateJob, CandidateOutcome, DriverMessage, DriverRequest, Failed
 from oracle.normalise import code_sha
-from oracle.recording import live_stream, read_chunks, write_atomic
+from oracle.recording import live_stream, read_chunks
 from oracle.results import CandidateError, CandidateResult
 
 DRIVER_MODULE = "oracle.executors.ray_driver"

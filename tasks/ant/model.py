@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import functools
 import hashlib
-import os
 import re
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from arbo_mcp.shared.atomic import write_atomic
 from tasks.ant import terrain
 
 _MOTOR = re.compile(r'<motor ctrllimited="true" ctrlrange="-1.0 1.0" joint="(\w+)" gear="150"/>')
@@ -76,8 +76,5 @@ def model_file(ground: str, kp: float, kv: float, torque_limit: float) -> str:
     path = Path(tempfile.gettempdir()) / f"arbo-ant-{ground}-{digest}.xml"
     if not path.exists():
         # Another process may write the same file at the same time: write aside, then rename.
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".xml")
-        with os.fdopen(fd, "w") as f:
-            f.write(xml)
-        os.replace(tmp, path)
+        write_atomic(path, xml.encode(), mode=0o600)
     return str(path)

@@ -12,7 +12,7 @@ from arbo_mcp.experiments.report import figures
 from arbo_mcp.experiments.report.data import Inputs, load, task_spec
 from arbo_mcp.experiments.report.render import Section, markdown, page
 from arbo_mcp.experiments.report.tables import Table, task_tables
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 
 __all__ = ["Inputs", "Table", "load", "write_report"]
 
