@@ -2,12 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
-FailureKind = Literal[
-    "syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"
-]
-"""Named failures of a candidate. `internal` is the oracle's own fault, never the candidate's."""
+from arbo_mcp.shared.vocabulary import FailureKind
 
 CACHEABLE_FAILURES: frozenset[str] = frozenset({"syntax", "contract", "exception", "nan_reward", "memory"})
 """Failures that the same code and seed reproduce; the others may depend on the machine's load."""

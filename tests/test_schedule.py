@@ -231,11 +231,11 @@ def test_the_schedule_accepts_lists_and_tuples_alike():
 # The schedule's kinds (the ablations of ψ)
 
 
-def modes_under(kind: str, acceptances: list[bool]) -> list[str | None]:
+def modes_under(kind: str, acceptances: list[bool]) -> list[str]:
     """The steering each round of a search gets under `kind`, with rounds accepted as `acceptances` says."""
     config = ScheduleConfig(kind=kind, n0=2, mu=2, nu=1)
     accepted: list[bool] = []
-    modes: list[str | None] = []
+    modes: list[str] = []
     for t, a in enumerate(acceptances, start=1):
         modes.append(config.mode_of(t, accepted, modes, has_incumbent=any(accepted)))
         accepted.append(a)
@@ -259,7 +259,7 @@ def test_exploit_only_exploits_every_round_even_before_an_incumbent_exists():
 
 
 def test_the_schedule_none_publishes_no_steering_at_all():
-    assert modes_under("none", RECORD) == [None] * len(RECORD)
+    assert modes_under("none", RECORD) == ["none"] * len(RECORD)
 
 
 def test_an_unknown_schedule_kind_is_refused():

@@ -6,13 +6,15 @@ candidate code, scores or the agent's notes.
 
 Public surface:
 
-- `Mode`: the literal type `"explore" | "exploit"`.
 - `ScheduleConfig`: the schedule's `kind` (default `alternating`) and the frozen constants `n0`, `mu`,
   `nu` (defaults 5, 20, 5).
 - `next_mode(t, accepted, modes, has_incumbent, n0=5, mu=20, nu=5)`: the mode of round `t` under ψ.
-- `ScheduleConfig.mode_of(...)`: the steering of round `t` under the configured kind: ψ for
-  `alternating`, always explore for `explore-only`, always exploit for `exploit-only`, and None (no
+- `ScheduleConfig.mode_of(...)`: the mode of round `t` under the configured kind: ψ for
+  `alternating`, always explore for `explore-only`, always exploit for `exploit-only`, and `none` (no
   steering prompt) for `none`, the paper's ablations of the schedule.
+
+ψ picks a `Steering` (explore or exploit); a round's `Mode` is a steering or `none` (both are
+`arbo_mcp.shared.vocabulary`'s, the one definition the records, the prompts and the server use).
 
 The rule, for the round `t` about to start (rounds are 1-based, the records cover rounds 1..t-1):
 
@@ -30,15 +32,14 @@ no commit counts as rejected; deciding that is the host's job, not this module's
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Literal, get_args
+from typing import get_args
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from arbo_mcp.shared.vocabulary import NO_STEERING, Mode, Steering
 from arbo_mcp.workspace.variants import Schedule
 
-__all__ = ["Mode", "ScheduleConfig", "next_mode"]
-
-Mode = Literal["explore", "exploit"]
+__all__ = ["ScheduleConfig", "next_mode"]
 
 _N0 = 5
 _MU = 20
@@ -65,14 +66,14 @@ class ScheduleConfig(BaseModel):
     nu: int = Field(_NU, ge=1)
     """Most rounds one explore burst may last; an accepted round ends it sooner."""
 
-    def next_mode(self, t: int, accepted: Sequence[bool], modes: Sequence[Mode], has_incumbent: bool) -> Mode:
+    def next_mode(
+        self, t: int, accepted: Sequence[bool], modes: Sequence[Steering], has_incumbent: bool
+    ) -> Steering:
         """The mode of round `t` under these constants (see `next_mode`)."""
         return next_mode(t, accepted, modes, has_incumbent, n0=self.n0, mu=self.mu, nu=self.nu)
 
-    def mode_of(
-        self, t: int, accepted: Sequence[bool], modes: Sequence[Mode | None], has_incumbent: bool
-    ) -> Mode | None:
-        """The steering of round `t` under this schedule's kind; None means no steering prompt.
+    def mode_of(self, t: int, accepted: Sequence[bool], modes: Sequence[Mode], has_incumbent: bool) -> Mode:
+        """The mode of round `t` under this schedule's kind; `none` means no steering prompt.
 
         Only `alternating` reads the record; the record's modes are then all explore or exploit, since
         a run keeps its kind for good.
@@ -82,19 +83,19 @@ class ScheduleConfig(BaseModel):
         if self.kind == "exploit-only":
             return "exploit"
         if self.kind == "none":
-            return None
+            return NO_STEERING
         return self.next_mode(t, accepted, modes, has_incumbent)
 
 
 def next_mode(
     t: int,
     accepted: Sequence[bool],
-    modes: Sequence[Mode],
+    modes: Sequence[Steering],
     has_incumbent: bool,
     n0: int = _N0,
     mu: int = _MU,
     nu: int = _NU,
-) -> Mode:
+) -> Steering:
     """The steering mode of round `t`, given the acceptance record and modes of rounds 1..t-1.
 
     `accepted[i]` and `modes[i]` describe round `i + 1`. `has_incumbent` says whether any round so far
@@ -109,7 +110,7 @@ def next_mode(
             f"round {t} needs the records of rounds 1..{t - 1}: "
             f"got {len(accepted)} acceptances and {len(modes)} modes"
         )
-    unknown = sorted({m for m in modes if m not in get_args(Mode)})
+    unknown = sorted({m for m in modes if m not in get_args(Steering)})
     if unknown:
         raise ValueError(f"unknown modes {unknown}; a mode is 'explore' or 'exploit'")
 

@@ -1,6 +1,6 @@
 """The shared contract of host and server: the run layout, the records, the observation log, git.
 
-Imports only the standard library, pydantic and gitpython: the agent-facing server imports this
+Imports only the standard library, pydantic, gitpython and `arbo_mcp.shared`: the agent-facing server imports this
 package, and must stay free of the oracle, the tasks and the RL stack.
 """
 

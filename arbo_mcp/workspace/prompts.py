@@ -26,8 +26,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Literal, Protocol
+from typing import Protocol
 
+from arbo_mcp.shared.vocabulary import Steering
 from arbo_mcp.workspace.variants import Variant
 
 __all__ = [
@@ -43,8 +44,6 @@ __all__ = [
     "render_task_prompt",
     "steering_prompt",
 ]
-
-Mode = Literal["explore", "exploit"]
 
 INSTRUCTION_NAME = "reward_design"
 INSTRUCTION_DESCRIPTION = (
@@ -383,7 +382,7 @@ def render_task_prompt(
     )
 
 
-def steering_prompt(mode: Mode, *, bootstrap_sha: str) -> str:
+def steering_prompt(mode: Steering, *, bootstrap_sha: str) -> str:
     """The steering prompt of a round in `mode`: the branch protocol and what this mode asks for."""
     if mode == "explore":
         guidance = _EXPLORE
@@ -504,7 +503,7 @@ def render_session_prompt(
 def render_round_prompt(
     *,
     task_prompt: str,
-    mode: Mode,
+    mode: Steering,
     bootstrap_sha: str,
     round_number: int,
     candidate_dir: str,

@@ -12,14 +12,9 @@ from typing import Literal
 
 from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, model_validator
 
-FailureKind = Literal[
-    "syntax", "contract", "exception", "nan_reward", "timeout", "memory", "killed", "internal"
-]
-"""Named failures of a candidate, as the oracle names them. `internal` is the oracle's fault."""
+from arbo_mcp.shared.usage_line import TokenUsage
+from arbo_mcp.shared.vocabulary import FailureKind, Mode
 
-Mode = Literal["explore", "exploit", "none"]
-"""The steering of a round: explore or exploit, or none when the run's schedule is `none` (no steering
-prompt at all)."""
 Decision = Literal["accepted", "rejected", "no_commit"]
 RoundStateName = Literal["proposing", "evaluating", "done"]
 EventKind = Literal[
@@ -179,15 +174,6 @@ class HostEvent(BaseModel):
     kind: EventKind = Field(description="What happened.")
     message: str = Field(description="One sentence about it, for the agent to read.")
     file: str | None = Field(None, description="The workspace path concerned, where there is one.")
-
-
-class TokenUsage(BaseModel):
-    """What the proposer's model spent this round, where the client reports it."""
-
-    model_config = _RECORD
-
-    prompt_tokens: int | None = Field(None, ge=0, description="Input tokens, if known.")
-    completion_tokens: int | None = Field(None, ge=0, description="Output tokens, if known.")
 
 
 class Observation(BaseModel):
