@@ -13,9 +13,10 @@ import pytest
 
 from arbo_mcp.experiments.spec import parse_spec
 from arbo_mcp.host import agents
-from arbo_mcp.host.agents import build_launch, shell_capable
-from arbo_mcp.host.runconfig import RunConfig, baseline_batch, uses_endpoint
+from arbo_mcp.host.agents import build_launch, kind_of, own_n_max, shell_capable
+from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.host.schedule import ScheduleConfig
+from arbo_mcp.shared import TokenUsage
 from clients import baselines
 from clients.baselines import alignment, probe
 from clients.baselines.base import rank_weights
@@ -96,12 +97,12 @@ def test_a_baseline_agent_needs_an_endpoint_and_takes_its_batch_as_n_max():
     with pytest.raises(ValueError, match="agent 'baseline:funsearch'"):
         RunConfig(**common, n_max=4, agent="baseline:funsearch", **endpoint)
     config = RunConfig(**common, n_max=2, agent="baseline:eureka", agent_args=["samples=2"], **endpoint)
-    assert config.n_max == baseline_batch("baseline:eureka", ["samples=2"]) == 2
-    assert baseline_batch("baseline:shinka", []) == 1
-    assert baseline_batch("openai", []) is None
-    assert uses_endpoint("baseline:shinka")
-    assert uses_endpoint("openai")
-    assert not uses_endpoint("claude")
+    assert config.n_max == own_n_max("baseline:eureka", ["samples=2"]) == 2
+    assert own_n_max("baseline:shinka", []) == 1
+    assert own_n_max("openai", []) is None
+    assert kind_of("baseline:shinka").endpoint
+    assert kind_of("openai").endpoint
+    assert not kind_of("claude").endpoint
 
 
 def test_an_experiment_plans_each_baseline_arm_at_its_batch_and_the_others_at_the_default():
@@ -160,7 +161,9 @@ def test_the_usage_line_is_read_back_and_text_echoed_from_the_model_cannot_pass_
     forged = "    " + Usage.of({}, 0, "committed").line()
     transcript = f"[baseline] note\n{usage.line()}\n{forged}\n"
     assert parse_usage(transcript) == usage
-    assert agents.parse_usage("baseline:eureka", transcript) == agents.Usage(130, 25)
+    assert agents.parse_usage("baseline:eureka", transcript) == TokenUsage(
+        prompt_tokens=130, completion_tokens=25
+    )
     unknown = {"propose": RoleUsage()}
     unknown["propose"].add(1, None, None)
     assert Usage.of(unknown, 1, "committed").prompt_tokens is None

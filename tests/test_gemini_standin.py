@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from arbo_mcp.host.agents import Usage, find_cli, parse_usage
+from arbo_mcp.host.agents import find_cli, parse_usage
+from arbo_mcp.shared import TokenUsage
 from tests.chat_server import CANDIDATE
 from tests.test_host_loop import SEARCH, arbo_run, assert_records_agree, observations
 
@@ -27,7 +28,7 @@ class GeminiStandIn:
     def requests(self) -> list[dict]:
         return [json.loads(line) for line in self.record.read_text().splitlines()]
 
-    def usage_sums(self) -> Usage:
+    def usage_sums(self) -> TokenUsage:
         """What the stand-in told the CLI it spent, summed as the CLI's stats sum it."""
         prompt = completion = 0
         for r in self.requests():
@@ -35,7 +36,7 @@ class GeminiStandIn:
             (usage,) = [c["usageMetadata"] for c in chunks if "usageMetadata" in c]
             prompt += usage["promptTokenCount"]
             completion += usage["candidatesTokenCount"] + usage["thoughtsTokenCount"]
-        return Usage(prompt, completion)
+        return TokenUsage(prompt_tokens=prompt, completion_tokens=completion)
 
     def turns(self) -> list[list[str]]:
         """The parts of each main turn the stand-in answered: tool names, or the text it ended with."""
@@ -107,7 +108,7 @@ def test_a_real_gemini_cli_commits_a_round_through_the_arbo_server_against_a_loc
     assert (run / "workspace" / "iteration_001" / "reward1.py").read_text() == CANDIDATE
 
     # Tokens: what the CLI's `-o json` stats say, read back from the round log, are the stand-in's own.
-    assert Usage(**line["tokens"]) == gemini_standin.usage_sums()
+    assert TokenUsage(**line["tokens"]) == gemini_standin.usage_sums()
     first = log.splitlines()[0]
     assert "GEMINI_CLI_TRUST_WORKSPACE=true" in first
     assert "--allowed-mcp-server-names arbo" in first
@@ -130,5 +131,5 @@ def test_gemini_s_indented_json_output_after_its_warnings_gives_the_tokens_of_ev
         '[Routing] failed: _ZodError: [\n  {\n    "code": "invalid_type"\n  }\n]\n'
         f"{output}\n[arbo] agent exit status 0, 14.4 s\n"
     )
-    assert parse_usage("gemini", log) == Usage(16, 9)
+    assert parse_usage("gemini", log) == TokenUsage(prompt_tokens=16, completion_tokens=9)
     assert parse_usage("gemini", log.replace(output, output[: len(output) // 2])) is None

@@ -21,6 +21,7 @@ from mcp.shared._httpx_utils import create_mcp_http_client
 
 from arbo_mcp.host import agents
 from arbo_mcp.host.agents import ServerSpec, mcp_config, parse_usage
+from arbo_mcp.shared import TokenUsage
 from tests.conftest import ROOT
 from tests.server_fixtures import structured, wait_for_port
 from tests.test_host_loop import GIT_AGENT, REFERENCE, SEARCH, arbo_run, assert_records_agree, observations
@@ -107,7 +108,7 @@ def test_each_generated_client_config_parses_and_names_the_run():
 def test_the_cli_agents_get_the_arbo_server_alone_and_no_human_in_the_loop(tmp_path: Path):
     server = ServerSpec.stdio(tmp_path / "run")
     workspace = tmp_path / "run" / "workspace"
-    claude = agents.prepare("claude", prompt="P", workspace=workspace, scratch=tmp_path / "c", server=server)
+    claude = agents.prepare("claude", agents.CliRun("P", workspace, tmp_path / "c", server))
     assert Path(claude.argv[0]).name == "claude"
     assert claude.argv[1:3] == ["-p", "P"]
     assert {"--strict-mcp-config", "--no-session-persistence"} <= set(claude.argv)
@@ -116,14 +117,14 @@ def test_the_cli_agents_get_the_arbo_server_alone_and_no_human_in_the_loop(tmp_p
     assert json.loads((tmp_path / "c" / "mcp.json").read_text())["mcpServers"]["arbo"]["args"][-1] == str(
         tmp_path / "run"
     )
-    codex = agents.prepare("codex", prompt="P", workspace=workspace, scratch=tmp_path / "x", server=server)
+    codex = agents.prepare("codex", agents.CliRun("P", workspace, tmp_path / "x", server))
     assert codex.prompt_on_stdin
     assert [Path(codex.argv[0]).name, codex.argv[1]] == ["codex", "exec"]
     assert codex.argv[codex.argv.index("--sandbox") + 1] == "workspace-write"
     config = tomllib.loads((Path(codex.env["CODEX_HOME"]) / "config.toml").read_text())
     assert config["mcp_servers"]["arbo"]["default_tools_approval_mode"] == "approve"
     assert config["mcp_servers"]["arbo"]["required"] is True
-    gemini = agents.prepare("gemini", prompt="P", workspace=workspace, scratch=tmp_path / "g", server=server)
+    gemini = agents.prepare("gemini", agents.CliRun("P", workspace, tmp_path / "g", server))
     assert gemini.argv[gemini.argv.index("--allowed-mcp-server-names") + 1] == "arbo"
     settings = json.loads((gemini.cwd / ".gemini" / "settings.json").read_text())
     assert settings["mcpServers"]["arbo"]["trust"] is True
@@ -132,21 +133,21 @@ def test_the_cli_agents_get_the_arbo_server_alone_and_no_human_in_the_loop(tmp_p
 def test_token_usage_is_read_from_each_agents_own_output():
     claude = json.dumps({"type": "result", "usage": {"input_tokens": 10, "cache_read_input_tokens": 5,
                                                      "cache_creation_input_tokens": 1, "output_tokens": 7}})  # fmt: skip
-    assert parse_usage("claude", f"$ claude -p ...\n{claude}\n[arbo] agent exit status 0") == agents.Usage(
-        16, 7
+    assert parse_usage("claude", f"$ claude -p ...\n{claude}\n[arbo] agent exit status 0") == TokenUsage(
+        prompt_tokens=16, completion_tokens=7
     )
     codex = "\n".join(
         json.dumps({"type": "turn.completed", "usage": {"input_tokens": n, "output_tokens": 2}})
         for n in (3, 4)
     )
-    assert parse_usage("codex", codex) == agents.Usage(7, 4)
+    assert parse_usage("codex", codex) == TokenUsage(prompt_tokens=7, completion_tokens=4)
     gemini = json.dumps({"response": "ok", "stats": {"models": {"m": {"tokens": {"prompt": 9, "candidates": 2,
                                                                                  "thoughts": 1}}}}})  # fmt: skip
-    assert parse_usage("gemini", gemini) == agents.Usage(9, 3)
+    assert parse_usage("gemini", gemini) == TokenUsage(prompt_tokens=9, completion_tokens=3)
     loop = (
         '{"arbo_agent_usage": {"prompt_tokens": 4, "completion_tokens": 5, "turns": 2, "stop": "committed"}}'
     )
-    assert parse_usage("openai", loop) == agents.Usage(4, 5)
+    assert parse_usage("openai", loop) == TokenUsage(prompt_tokens=4, completion_tokens=5)
     assert parse_usage("claude", "Traceback (most recent call last):\n  boom") is None
 
 
@@ -195,11 +196,7 @@ def test_the_agent_clis_report_the_generated_server_as_connected(tmp_path: Path,
         (home / ".claude.json").write_text(json.dumps(state))
     else:
         launch = agents.prepare(
-            "gemini",
-            prompt="P",
-            workspace=run.root / "workspace",
-            scratch=home / "project",
-            server=ServerSpec.stdio(run.root),
+            "gemini", agents.CliRun("P", run.root / "workspace", home / "project", ServerSpec.stdio(run.root))
         )
         env.update(launch.env)
     listed = subprocess.run(

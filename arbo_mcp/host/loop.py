@@ -34,8 +34,7 @@ from arbo_mcp.host.agents import (
     run_agent,
     sandbox,
 )
-from arbo_mcp.host.agents.kinds import refusal_without_sandbox
-from arbo_mcp.host.agents.usage import parse_usage
+from arbo_mcp.host.agents.kinds import kind_of, parse_usage, refusal_without_sandbox
 from arbo_mcp.host.commit_check import CommitCheck, check_round_commit
 from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions
@@ -55,7 +54,7 @@ from arbo_mcp.host.journal import (
 from arbo_mcp.host.key import create_key, load_key
 from arbo_mcp.host.recording import RunRecording
 from arbo_mcp.host.rerun_options import RerunOptions
-from arbo_mcp.host.runconfig import NONE, RunConfig, read_run_toml, uses_endpoint, write_run_toml
+from arbo_mcp.host.runconfig import NONE, RunConfig, read_run_toml, write_run_toml
 from arbo_mcp.host.session import Sessions, handed_over, kill_orphan
 from arbo_mcp.workspace import (
     CandidateRecord,
@@ -439,7 +438,7 @@ class Host:
             "ARBO_LAUNCH": "session" if self.variant.session else "round",
         }
         names = [*self.config.agent_env]
-        if uses_endpoint(self.config.agent):
+        if kind_of(self.config.agent).endpoint:
             names.append(self.config.api_key_env)
         env = agent_env(dict(os.environ), names, run_vars)
         view = None

@@ -10,23 +10,12 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from arbo_mcp.host.agents.kinds import kind_of, own_n_max
+from arbo_mcp.host.agents.names import NONE as NONE  # run_cli's name for it
+from arbo_mcp.host.agents.names import SCRIPTED
 from arbo_mcp.host.schedule import ScheduleConfig
 from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace.variants import History, Variant
-from clients import baselines
-
-SCRIPTED = "scripted"
-NONE = "none"
-COMMAND_PREFIX = "command:"
-NAMED_AGENTS = (SCRIPTED, NONE, "claude", "codex", "gemini", "openai")
-BASELINE_AGENTS = tuple(baselines.PREFIX + method for method in baselines.METHODS)
-
-
-def baseline_batch(agent: str, settings: list[str]) -> int | None:
-    """A baseline's batch size, which is its run's N_max, or None for any other agent."""
-    method = baselines.method_of(agent)
-    return None if method is None else baselines.parse_settings(method, settings).batch_size
-
 
 DEFAULT_N_MAX = 4
 """Candidates per round when `--n-max` is not given and the agent has no batch of its own."""
@@ -34,12 +23,7 @@ DEFAULT_N_MAX = 4
 
 def default_n_max(agent: str, settings: list[str]) -> int:
     """N_max for a run that does not set it: a baseline's batch size, else `DEFAULT_N_MAX`."""
-    return baseline_batch(agent, settings) or DEFAULT_N_MAX
-
-
-def uses_endpoint(agent: str) -> bool:
-    """Whether `agent` is a built-in client of a Chat Completions endpoint (--base-url, --model, key)."""
-    return agent == "openai" or agent in BASELINE_AGENTS
+    return own_n_max(agent, settings) or DEFAULT_N_MAX
 
 
 class RunConfig(BaseModel):
@@ -101,13 +85,7 @@ class RunConfig(BaseModel):
     @field_validator("agent")
     @classmethod
     def _known_agent(cls, agent: str) -> str:
-        if agent not in (*NAMED_AGENTS, *BASELINE_AGENTS) and not (
-            agent.startswith(COMMAND_PREFIX) and agent[len(COMMAND_PREFIX) :].strip()
-        ):
-            raise ValueError(
-                f"agent {agent!r}: use one of {', '.join((*NAMED_AGENTS, *BASELINE_AGENTS))} or "
-                "'command:<shell command>'"
-            )
+        kind_of(agent)
         return agent
 
     @field_validator("agent_env")
@@ -120,13 +98,13 @@ class RunConfig(BaseModel):
 
     @model_validator(mode="after")
     def _openai_needs_an_endpoint(self) -> RunConfig:
-        if uses_endpoint(self.agent) and (not self.base_url or not self.model):
+        if kind_of(self.agent).endpoint and (not self.base_url or not self.model):
             raise ValueError(f"--agent {self.agent} needs --base-url and --model")
         return self
 
     @model_validator(mode="after")
     def _baseline_batch(self) -> RunConfig:
-        batch = baseline_batch(self.agent, self.agent_args)
+        batch = own_n_max(self.agent, self.agent_args)
         if batch is not None and self.n_max != batch:
             raise ValueError(
                 f"--agent {self.agent} proposes {batch} candidates a round (its batch), so N_max is {batch}: "

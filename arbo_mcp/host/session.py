@@ -24,7 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from arbo_mcp.host.agents import AgentOutcome, AgentView, Launch, Usage, kill_group, parse_usage
+from arbo_mcp.host.agents import AgentOutcome, AgentView, Launch, kill_group, parse_usage
 from arbo_mcp.host.agents.launch import spawn
 from arbo_mcp.host.journal import AgentStarted, Journal, JournalEntry, SessionEnded
 from arbo_mcp.workspace import HostEvent, RoundFileError, RunLayout, TokenUsage, read_round
@@ -45,7 +45,7 @@ class Session:
     log_file: Path
     scratch: Path
     started: float
-    reported: Usage | None = None
+    reported: TokenUsage | None = None
     """The tokens its output reported at the end of the previous round."""
 
     @property
@@ -72,15 +72,15 @@ class Session:
             log.write(f"\n[arbo] agent session {how}, {time.monotonic() - self.started:.1f} s\n".encode())
         return returncode
 
-    def usage_since(self, agent: str) -> Usage | None:
+    def usage_since(self, agent: str) -> TokenUsage | None:
         """The tokens its output reported since the previous call (the baseline moves on)."""
         total = parse_usage(agent, self.log_file.read_text(errors="replace"))
         before, self.reported = self.reported, total or self.reported
         if total is None or before is None:
             return total
-        return Usage(
-            _less(total.prompt_tokens, before.prompt_tokens),
-            _less(total.completion_tokens, before.completion_tokens),
+        return TokenUsage(
+            prompt_tokens=_less(total.prompt_tokens, before.prompt_tokens),
+            completion_tokens=_less(total.completion_tokens, before.completion_tokens),
         )
 
 
@@ -192,10 +192,6 @@ class Sessions:
         kill_group(session.pgid)  # whatever it left running in its group
         late = session.usage_since(self.agent)
         spent = late is not None and bool(late.prompt_tokens or late.completion_tokens)
-        tokens = (
-            TokenUsage(prompt_tokens=late.prompt_tokens, completion_tokens=late.completion_tokens)
-            if spent
-            else None
-        )
+        tokens = late if spent else None
         self.record(SessionEnded(round=n, pgid=session.pgid, returncode=returncode, tokens=tokens))
         shutil.rmtree(session.scratch, ignore_errors=True)

@@ -3,7 +3,8 @@ selection rule and expansion operators over its own state, playing rounds throug
 any other agent (`arbo run --agent baseline:<name>`; `python -m clients.baselines` for one round).
 
 The package root imports only what the host needs to register and launch a baseline (the method names,
-their settings, the usage line); the LLM client and the methods load in the proposer's own process.
+their settings, the command line); the LLM client and the methods load in the proposer's own process.
+The host reads a run's tokens from its usage line (`usage.py`) with the shared reader, not from here.
 """
 
 from __future__ import annotations
@@ -13,7 +14,6 @@ from pathlib import Path
 
 from clients.baselines.errors import SettingsError
 from clients.baselines.settings import METHODS, MethodSettings, parse_settings
-from clients.baselines.usage import Usage, parse_usage
 
 __all__ = [
     "METHODS",
@@ -21,11 +21,9 @@ __all__ = [
     "STATE_DIR",
     "MethodSettings",
     "SettingsError",
-    "Usage",
     "launch_argv",
     "method_of",
     "parse_settings",
-    "parse_usage",
 ]
 
 PREFIX = "baseline:"
@@ -48,7 +46,6 @@ def launch_argv(
     seed: int,
     settings: list[str],
     server_command: str | None = None,
-    python: str = sys.executable,
 ) -> list[str]:
     """The command line of one round of `agent` (a `baseline:<name>`) on the run at `run_root`;
     `server_command` starts the run's MCP server (with the run's switches), else the default server."""
@@ -57,7 +54,7 @@ def launch_argv(
         raise ValueError(
             f"{agent!r} names no baseline: choose one of {', '.join(PREFIX + m for m in METHODS)}"
         )
-    argv = [python, "-m", "clients.baselines", "--method", method, "--run", str(run_root)]
+    argv = [sys.executable, "-m", "clients.baselines", "--method", method, "--run", str(run_root)]
     argv += ["--state-dir", str(Path(run_root) / STATE_DIR), "--base-url", base_url, "--model", model]
     argv += ["--api-key-env", api_key_env, "--seed", str(seed)]
     for item in settings:

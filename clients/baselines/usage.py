@@ -6,20 +6,22 @@ thought alignment), `verify` (RF-Agent's self-verification), `judge` (ShinkaEvol
 `critic` (R*'s critic functions), `embed` (ShinkaEvolve's embeddings; a local embedding counts its
 calls and spends no tokens).
 
-This module imports only the standard library and pydantic, so the host can read a transcript without
-loading the OpenAI client.
+The usage line's format, and why it cannot be forged, are `arbo_mcp.shared.usage_line`'s. This module
+imports only the standard library, pydantic and that shared leaf, so reading a transcript never loads
+the OpenAI client.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
+
+from arbo_mcp.shared.usage_line import BASELINE_USAGE_KEY, UsageLine
 
 __all__ = ["ROLES", "USAGE_KEY", "Role", "RoleUsage", "Stop", "Usage", "parse_usage"]
 
-USAGE_KEY = "arbo_baseline_usage"
+USAGE_KEY = BASELINE_USAGE_KEY
 ROLES = ("propose", "repair", "align", "verify", "judge", "critic", "embed")
 Role = Literal["propose", "repair", "align", "verify", "judge", "critic", "embed"]
 
@@ -27,8 +29,6 @@ Stop = Literal["committed", "no_candidate", "refused", "api_error", "mcp_error"]
 """Why the round's run ended: committed; no usable candidate came out of the model; the server does not
 serve what the method needs (or the round is not proposing); the endpoint failed past its retries; the
 MCP session broke."""
-
-_PREFIX = '{"' + USAGE_KEY + '"'
 
 
 class RoleUsage(BaseModel):
@@ -58,13 +58,12 @@ class RoleUsage(BaseModel):
         )
 
 
-class Usage(BaseModel):
-    """One round's run of a baseline: tokens in all, calls by role, and why it ended."""
+class Usage(UsageLine):
+    """One round's run of a baseline: tokens in all (over every role), calls by role, and why it ended."""
 
     model_config = ConfigDict(extra="forbid")
+    key = USAGE_KEY
 
-    prompt_tokens: int | None = Field(description="Prompt tokens over every role; None if any was unknown.")
-    completion_tokens: int | None = Field(description="Completion tokens over every role; None as above.")
     candidates: int = Field(ge=0, description="Candidates committed this round.")
     roles: dict[Role, RoleUsage] = Field(description="Calls and tokens by role; roles never used are absent.")
     stop: Stop = Field(description="Why the run ended.")
@@ -80,10 +79,6 @@ class Usage(BaseModel):
             stop=stop,
         )
 
-    def line(self) -> str:
-        """The one-line JSON object the run prints last on stdout."""
-        return json.dumps({USAGE_KEY: self.model_dump(mode="json")})
-
 
 def _total(values) -> int | None:
     total = 0
@@ -95,16 +90,5 @@ def _total(values) -> int | None:
 
 
 def parse_usage(transcript: str) -> Usage | None:
-    """The usage of the run whose output `transcript` holds, or None if it printed none.
-
-    Only a line starting with the usage object at its first column counts, and only the last one: the
-    run indents everything it echoes from the model, so no model output can pass for it.
-    """
-    for line in reversed(transcript.splitlines()):
-        if not line.startswith(_PREFIX):
-            continue
-        try:
-            return Usage.model_validate(json.loads(line)[USAGE_KEY])
-        except (ValueError, ValidationError, TypeError, KeyError):
-            return None
-    return None
+    """The usage of the run whose output `transcript` holds, or None if it printed none."""
+    return Usage.parse(transcript)

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from arbo_mcp.host.agents.launch import Launch
 from arbo_mcp.host.agents.mcp_config import SERVER_NAME, ServerSpec, mcp_config
+from arbo_mcp.host.agents.names import CLAUDE, CLI_AGENTS, CODEX, GEMINI
 
-CLAUDE, CODEX, GEMINI, OPENAI = "claude", "codex", "gemini", "openai"
-CLI_AGENTS = (CLAUDE, CODEX, GEMINI)
 VERIFIED = {CLAUDE: "Claude Code 2.1.346", CODEX: "codex-cli 0.171.0", GEMINI: "Gemini CLI 0.61.0"}
 
 
@@ -39,40 +39,65 @@ def missing_cli_message(agent: str) -> str:
     )
 
 
-def prepare(agent: str, *, prompt: str, workspace: Path, scratch: Path, server: ServerSpec) -> Launch:
-    """The launch of one `agent` run for a round, writing its per-run config files into `scratch`."""
-    scratch.mkdir(parents=True, exist_ok=True)
-    binary = find_cli(agent) or agent
-    if agent == CLAUDE:
-        config = scratch / "mcp.json"
-        config.write_text(mcp_config("claude", server))
-        argv = [binary, "-p", prompt, "--mcp-config", str(config), "--strict-mcp-config"]
-        argv += ["--output-format", "json", "--allowedTools", f"mcp__{SERVER_NAME}", "--tools", ""]
-        argv += ["--permission-mode", "dontAsk", "--no-session-persistence"]
-        return Launch(argv=argv, cwd=workspace, scratch=(scratch,))
-    if agent == CODEX:
-        home = scratch / "codex"
-        home.mkdir(exist_ok=True)
-        # `codex exec` samples the model without waiting for an MCP server unless it is required: the
-        # first request would then go out without the arbo tools, which a round cannot do without.
-        # Required, Codex waits for the server (up to startup_timeout_sec) and exits if it cannot start.
-        (home / "config.toml").write_text(mcp_config("codex", server) + "required = true\n")
-        argv = [binary, "exec", "--json", "--ephemeral", "--cd", str(workspace)]
-        argv += ["--sandbox", "workspace-write", "-c", 'approval_policy="never"', "-"]
-        env = {"CODEX_HOME": str(home)}
-        return Launch(argv=argv, cwd=workspace, env=env, prompt_on_stdin=True, scratch=(scratch,))
-    if agent == GEMINI:
-        # Gemini reads a project's servers from <cwd>/.gemini/settings.json: the scratch folder is that
-        # project, and the workspace is added as a directory its file tools may read.
-        settings = scratch / ".gemini" / "settings.json"
-        settings.parent.mkdir(exist_ok=True)
-        settings.write_text(mcp_config("gemini", server))
-        argv = [binary, "-p", prompt, "-o", "json", "--allowed-mcp-server-names", SERVER_NAME]
-        argv += ["--include-directories", str(workspace)]
-        # An untrusted folder's servers are disabled; the host made this folder, so it vouches for it
-        # (in a trust file of its own, so the user's list of trusted folders is neither read nor changed).
-        trusted = scratch / "trustedFolders.json"
-        trusted.write_text(json.dumps({str(scratch): "TRUST_FOLDER"}) + "\n")
-        env = {"GEMINI_CLI_TRUST_WORKSPACE": "true", "GEMINI_CLI_TRUSTED_FOLDERS_PATH": str(trusted)}
-        return Launch(argv=argv, cwd=scratch, env=env, scratch=(scratch,))
-    raise ValueError(f"{agent!r} is not a CLI agent: choose one of {', '.join(CLI_AGENTS)}")
+@dataclass(frozen=True)
+class CliRun:
+    """What one CLI agent run for a round is given."""
+
+    prompt: str
+    workspace: Path
+    scratch: Path
+    """The run's own folder, for its config files."""
+    server: ServerSpec
+    extra: tuple[str, ...] = ()
+    """The user's arguments (`--model`, `--agent-arg`), placed where the CLI takes them."""
+
+
+def prepare(agent: str, run: CliRun) -> Launch:
+    """The launch of one `agent` run for a round, writing its per-run config files into `run.scratch`."""
+    if agent not in PREPARE:
+        raise ValueError(f"{agent!r} is not a CLI agent: choose one of {', '.join(CLI_AGENTS)}")
+    run.scratch.mkdir(parents=True, exist_ok=True)
+    return PREPARE[agent](find_cli(agent) or agent, run)
+
+
+def _claude(binary: str, run: CliRun) -> Launch:
+    config = run.scratch / "mcp.json"
+    config.write_text(mcp_config("claude", run.server))
+    argv = [binary, "-p", run.prompt, "--mcp-config", str(config), "--strict-mcp-config"]
+    argv += ["--output-format", "json", "--allowedTools", f"mcp__{SERVER_NAME}", "--tools", ""]
+    argv += ["--permission-mode", "dontAsk", "--no-session-persistence", *run.extra]
+    return Launch(argv=argv, cwd=run.workspace, scratch=(run.scratch,))
+
+
+def _codex(binary: str, run: CliRun) -> Launch:
+    home = run.scratch / "codex"
+    home.mkdir(exist_ok=True)
+    # `codex exec` samples the model without waiting for an MCP server unless it is required: the
+    # first request would then go out without the arbo tools, which a round cannot do without.
+    # Required, Codex waits for the server (up to startup_timeout_sec) and exits if it cannot start.
+    (home / "config.toml").write_text(mcp_config("codex", run.server) + "required = true\n")
+    argv = [binary, "exec", "--json", "--ephemeral", "--cd", str(run.workspace)]
+    # The prompt is read from stdin ('-'), which must stay the last argument.
+    argv += ["--sandbox", "workspace-write", "-c", 'approval_policy="never"', *run.extra, "-"]
+    env = {"CODEX_HOME": str(home)}
+    return Launch(argv=argv, cwd=run.workspace, env=env, prompt_on_stdin=True, scratch=(run.scratch,))
+
+
+def _gemini(binary: str, run: CliRun) -> Launch:
+    # Gemini reads a project's servers from <cwd>/.gemini/settings.json: the scratch folder is that
+    # project, and the workspace is added as a directory its file tools may read.
+    settings = run.scratch / ".gemini" / "settings.json"
+    settings.parent.mkdir(exist_ok=True)
+    settings.write_text(mcp_config("gemini", run.server))
+    argv = [binary, "-p", run.prompt, "-o", "json", "--allowed-mcp-server-names", SERVER_NAME]
+    argv += ["--include-directories", str(run.workspace), *run.extra]
+    # An untrusted folder's servers are disabled; the host made this folder, so it vouches for it
+    # (in a trust file of its own, so the user's list of trusted folders is neither read nor changed).
+    trusted = run.scratch / "trustedFolders.json"
+    trusted.write_text(json.dumps({str(run.scratch): "TRUST_FOLDER"}) + "\n")
+    env = {"GEMINI_CLI_TRUST_WORKSPACE": "true", "GEMINI_CLI_TRUSTED_FOLDERS_PATH": str(trusted)}
+    return Launch(argv=argv, cwd=run.scratch, env=env, scratch=(run.scratch,))
+
+
+PREPARE = {CLAUDE: _claude, CODEX: _codex, GEMINI: _gemini}
+"""Each CLI's launch, given its executable."""

@@ -13,12 +13,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from arbo_mcp.host.agents.sandbox import AgentView, wrap
-
-if TYPE_CHECKING:
-    from arbo_mcp.host.agents.usage import Usage
+from arbo_mcp.shared.usage_line import TokenUsage
 
 
 @dataclass(frozen=True)
@@ -41,7 +38,7 @@ class AgentOutcome:
     """Exit status; None if the host killed it at the timeout."""
     timed_out: bool
     seconds: float
-    usage: Usage | None = None
+    usage: TokenUsage | None = None
     """Tokens the agent reported spending, when its output says."""
 
 

@@ -1,69 +1,90 @@
-"""Tokens an agent run spent, read back from its saved output (the round's log) after it exits."""
+"""Tokens an agent run spent, read back from its saved output (the round's log) after it exits: one
+reader per output format. Which agent kind uses which reader is the registry's (`kinds.py`).
+
+The CLI agents print their own JSON (Claude's and Codex's one object a line, Gemini's one indented
+object); the built-in proposers print the shared usage line (`arbo_mcp.shared.usage_line`), which the
+host reads without importing them. Each reader returns None when the output reports nothing (a crash,
+a kill).
+"""
 
 from __future__ import annotations
 
 import json
 import re
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
 
-from arbo_mcp.host.agents.clis import CLAUDE, CODEX, GEMINI, OPENAI
-from clients import baselines
+from arbo_mcp.shared.usage_line import BASELINE_USAGE_KEY, LOOP_USAGE_KEY, TokenUsage, read_tokens
 
-
-@dataclass(frozen=True)
-class Usage:
-    """Tokens one agent run spent, as its own output reports them."""
-
-    prompt_tokens: int | None
-    completion_tokens: int | None
-    """None when the agent could not count them all (the OpenAI loop, over an endpoint that left usage out)."""
+UsageReader = Callable[[str], TokenUsage | None]
+"""A transcript in, the tokens it reports out (None if it reports none)."""
 
 
-def parse_usage(agent: str, transcript: str) -> Usage | None:
-    """The tokens in an agent run's saved output; None when it reported none (a crash, a kill)."""
-    objects = list(_json_objects(transcript))
-    if agent == CLAUDE:
-        results = [o for o in objects if o.get("type") == "result" and isinstance(o.get("usage"), dict)]
-        if not results:
-            return None
-        u = results[-1]["usage"]
-        prompt = sum(
-            _int(u, k) for k in ("input_tokens", "cache_creation_input_tokens", "cache_read_input_tokens")
-        )
-        return Usage(prompt, _int(u, "output_tokens"))
-    if agent == CODEX:
-        turns = [o["usage"] for o in objects if o.get("type") == "turn.completed" and "usage" in o]
-        if not turns:
-            return None
-        return Usage(
-            sum(_int(u, "input_tokens") for u in turns), sum(_int(u, "output_tokens") for u in turns)
-        )
-    if agent == GEMINI:
-        models = [o["stats"].get("models", {}) for o in objects if isinstance(o.get("stats"), dict)]
-        if not models:
-            return None
-        tokens = [m.get("tokens", {}) for m in models[-1].values() if isinstance(m, dict)]
-        return Usage(
-            sum(_int(t, "prompt") for t in tokens),
-            sum(_int(t, "candidates") + _int(t, "thoughts") for t in tokens),
-        )
-    if agent == OPENAI:
-        from clients.openai_agent import parse_usage as parse_loop_usage
+def claude_usage(transcript: str) -> TokenUsage | None:
+    """`claude -p --output-format json`: the last `result` object's usage, cache reads and writes counted
+    as prompt tokens."""
+    objects = _json_objects(transcript)
+    results = [o for o in objects if o.get("type") == "result" and isinstance(o.get("usage"), dict)]
+    if not results:
+        return None
+    u = results[-1]["usage"]
+    prompt = sum(
+        _int(u, k) for k in ("input_tokens", "cache_creation_input_tokens", "cache_read_input_tokens")
+    )
+    return _usage(prompt, _int(u, "output_tokens"))
 
-        loop = parse_loop_usage(transcript)
-        return None if loop is None else Usage(loop.prompt_tokens, loop.completion_tokens)
-    if agent.startswith(baselines.PREFIX):
-        spent = baselines.parse_usage(transcript)
-        return None if spent is None else Usage(spent.prompt_tokens, spent.completion_tokens)
+
+def codex_usage(transcript: str) -> TokenUsage | None:
+    """`codex exec --json`: the sum over its `turn.completed` events."""
+    turns = [
+        o["usage"] for o in _json_objects(transcript) if o.get("type") == "turn.completed" and "usage" in o
+    ]
+    if not turns:
+        return None
+    return _usage(sum(_int(u, "input_tokens") for u in turns), sum(_int(u, "output_tokens") for u in turns))
+
+
+def gemini_usage(transcript: str) -> TokenUsage | None:
+    """`gemini -o json`: the last stats object, summed over its models, thoughts counted as output."""
+    models = [
+        o["stats"].get("models", {}) for o in _json_objects(transcript) if isinstance(o.get("stats"), dict)
+    ]
+    if not models:
+        return None
+    tokens = [m.get("tokens", {}) for m in models[-1].values() if isinstance(m, dict)]
+    return _usage(
+        sum(_int(t, "prompt") for t in tokens),
+        sum(_int(t, "candidates") + _int(t, "thoughts") for t in tokens),
+    )
+
+
+def loop_usage(transcript: str) -> TokenUsage | None:
+    """The OpenAI-compatible loop's usage line."""
+    return read_tokens(transcript, LOOP_USAGE_KEY)
+
+
+def baseline_usage(transcript: str) -> TokenUsage | None:
+    """A baseline proposer's usage line."""
+    return read_tokens(transcript, BASELINE_USAGE_KEY)
+
+
+def no_usage(transcript: str) -> TokenUsage | None:
+    """For agents that report no tokens (the scripted proposer, a `command:`)."""
     return None
+
+
+def _usage(prompt: int, completion: int) -> TokenUsage:
+    return TokenUsage(prompt_tokens=prompt, completion_tokens=completion)
 
 
 # Where a JSON object may begin: a line's first non-blank character.
 _OBJECT_START = re.compile(r"^[ \t]*(?=\{)", re.MULTILINE)
 
 
-def _json_objects(text: str) -> Iterator[dict]:
+def _json_objects(text: str) -> list[dict]:
+    return list(_each_json_object(text))
+
+
+def _each_json_object(text: str) -> Iterator[dict]:
     """The JSON objects that begin a line of `text`, on one line or over many.
 
     Claude and Codex print one object per line; Gemini's `-o json` is one indented object over many
