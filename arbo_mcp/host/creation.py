@@ -1,0 +1,59 @@
+"""A new run's directory, made once by `arbo run` before its first round.
+
+```
+runs/<run-id>/
+  run.toml      the frozen options (read-only); `Host` reads them back on every start
+  host/         private (0700): the run's key, the cache, policies and logs; the journal and the log come later
+  workspace/    the git repo the agent sees, at its bootstrap commit: env.py, TASK.md
+                (and the empty observations mirror, when the run's history shows the agent the log)
+```
+
+Nothing here is written again: a resume opens what this made.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import tasks
+from arbo_mcp.host.key import create_key
+from arbo_mcp.host.runconfig import RunConfig, write_run_toml
+from arbo_mcp.workspace import ObservationLog, RunLayout, init_workspace
+from arbo_mcp.workspace.prompts import render_task_prompt
+
+
+def create_run(runs_dir: Path, config: RunConfig) -> RunLayout:
+    """Make `runs_dir/<run_id>/`: frozen run.toml, the workspace's bootstrap commit, private host/."""
+    layout = RunLayout(Path(runs_dir) / config.run_id)
+    task = tasks.make(config.task)
+    task.spec.profile(config.profile)
+    layout.root.mkdir(parents=True, exist_ok=False)
+    for folder in (layout.host, layout.cache, layout.policies, layout.logs):
+        folder.mkdir(parents=True, exist_ok=True)
+    os.chmod(layout.host, 0o700)
+    create_key(layout.key)
+    write_run_toml(layout.run_toml, config)
+    init_workspace(layout, tasks.env_file(task).read_text(), _task_prompt(task, config))
+    if config.variant.mirror:
+        ObservationLog(layout.observations).mirror_to(layout.mirror)
+    return layout
+
+
+def _task_prompt(task: tasks.Task, config: RunConfig) -> str:
+    # TASK.md: the task, its reward contract and metric, the run's budget.
+    spec = task.spec
+    return render_task_prompt(
+        task_id=spec.id,
+        task_description=spec.description,
+        reward_contract=spec.reward_contract,
+        acceptance_key=spec.metric.key,
+        metric_kind=spec.metric.kind,
+        metric_range=spec.metric.range,
+        aggregation=spec.metric.aggregation,
+        n_max=config.n_max,
+        max_samples=config.budget,
+        max_attempts=config.max_attempts,
+        higher_is_better=spec.metric.higher_is_better,
+        variant=config.variant,
+    )
