@@ -13,9 +13,9 @@ from rich.console import Console
 
 import tasks
 from arbo_mcp.experiments import ReportError
-from arbo_mcp.experiments.baselines import Baseline, shipped_rewards
-from arbo_mcp.experiments.baselines import read as read_baseline
 from arbo_mcp.experiments.layout import ExperimentLayout
+from arbo_mcp.experiments.reference_points import Baseline, shipped_rewards
+from arbo_mcp.experiments.reference_points import read as read_baseline
 from arbo_mcp.experiments.report import write_report
 from arbo_mcp.experiments.runner import measure
 from arbo_mcp.host.runconfig import RunConfig, write_run_toml

@@ -153,7 +153,7 @@ def _shown(baseline: dict) -> str:
 def _baseline_states(layout: ExperimentLayout, spec) -> list[dict]:
     """Each baseline of the experiment: its key, and `measured` with its score, `failed` with the
     failure's kind, `measuring`, or `not_measured_yet`."""
-    from arbo_mcp.experiments import baselines as bl
+    from arbo_mcp.experiments import reference_points as bl
 
     states = []
     for task, profile, seed in sorted({(r.task, r.profile, r.seed) for r in spec.runs()}):

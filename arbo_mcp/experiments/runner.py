@@ -28,7 +28,7 @@ from rich.live import Live
 from rich.progress import Progress, SpinnerColumn, TaskID, TextColumn, TimeElapsedColumn
 from rich.text import Text
 
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.errors import ExperimentBusyError, SpecError
 from arbo_mcp.experiments.launch import Job, LocalLauncher, Started, lock_owner, try_lock
 from arbo_mcp.experiments.layout import ExperimentLayout

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from rich.console import Console
 
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.report import figures
 from arbo_mcp.experiments.report.data import Inputs, load, task_spec
 from arbo_mcp.experiments.report.render import Section, markdown, page

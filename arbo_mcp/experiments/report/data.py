@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import tasks
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml

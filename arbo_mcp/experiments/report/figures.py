@@ -11,7 +11,7 @@ matplotlib.use("Agg")  # headless: a report is made on servers and in CI
 import matplotlib.pyplot as plt
 import numpy as np
 
-from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
+from arbo_mcp.experiments.reference_points import REFERENCE, SPARSE, UNTRAINED
 from arbo_mcp.experiments.report.data import Inputs, task_spec
 
 _BASELINE_STYLE = {

@@ -11,7 +11,7 @@ import statistics
 from dataclasses import dataclass, field
 from typing import get_args
 
-from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
+from arbo_mcp.experiments.reference_points import REFERENCE, SPARSE, UNTRAINED
 from arbo_mcp.experiments.report.data import Arm, Inputs, Run, task_spec
 from arbo_mcp.workspace import FailureKind
 
