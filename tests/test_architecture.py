@@ -4,13 +4,19 @@ including those inside functions that the first check never executes, and `impor
 `__import__` of a literal name). Nothing here skips: a package that stops importing fails the test.
 
 The rules: the agent side (`arbo_mcp.workspace`, `arbo_mcp.server`) imports no other package of ours
-and nothing of the RL stack, the simulators or the Rerun SDK; `oracle` and `tasks` never import the
-server; the package root stays light.
+but the shared leaf `arbo_mcp.shared`, and nothing of the RL stack, the simulators or the Rerun SDK;
+`oracle` and `tasks` never import the server; the proposers in `clients/` speak MCP only, so of ours
+they import `arbo_mcp.shared` alone (the usage line they print for the host, the atomic write), never
+the server, the workspace, the host, the oracle or the tasks; `arbo_mcp.shared` imports nothing of ours
+but itself, and nothing outside the standard library but pydantic; the trusted side's packages (`host`,
+`host.agents`, `experiments`, `oracle`, `oracle.executors`) import one another without a cycle; the
+package root stays light.
 """
 
 from __future__ import annotations
 
 import ast
+import itertools
 import json
 import pkgutil
 import subprocess
@@ -200,3 +206,143 @@ def test_the_source_scan_sees_imports_inside_functions_relative_imports_and_impo
         "tasks.reacher",
         "rerun",
     ]
+
+
+def _within(name: str, package: str) -> bool:
+    return name == package or name.startswith(f"{package}.")
+
+
+# The shared leaf and the clients.
+
+
+def test_the_shared_leaf_imports_only_the_standard_library_pydantic_and_itself():
+    files = source_files(SHARED)
+    assert files, f"no source found for {SHARED}"
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} imports {name}"
+        for path in files
+        for line, name in imports_in(path, package_of(path))
+        if not _within(name, SHARED)
+        and name.split(".")[0] not in (*sys.stdlib_module_names, "__future__", "pydantic")
+    ]
+    assert bad == []
+    loaded = imported_by(modules_of(SHARED))
+    assert sorted(m for m in loaded if m.startswith("arbo_mcp.") and not _within(m, SHARED)) == []
+
+
+def clients_violation(name: str) -> bool:
+    """True when a proposer in `clients/` may not import `name`."""
+    top = name.split(".")[0]
+    if top == "arbo_mcp":
+        return name != "arbo_mcp" and not _within(name, SHARED)
+    return top in ("oracle", "tasks")
+
+
+def test_no_import_statement_of_the_clients_names_the_server_the_host_the_oracle_or_the_tasks():
+    files = source_files("clients")
+    assert any(path.name == "__main__.py" for path in files)
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} imports {name}"
+        for path in files
+        for line, name in imports_in(path, package_of(path))
+        if clients_violation(name)
+    ]
+    assert bad == []
+
+
+def test_the_clients_load_nothing_of_ours_but_the_shared_leaf():
+    modules = modules_of("clients")
+    assert {
+        "clients.openai_agent.__main__",
+        "clients.baselines.__main__",
+        "clients.scripted.__main__",
+    } <= set(modules)
+    loaded = imported_by(modules)
+    assert sorted(m for m in loaded if clients_violation(m)) == []
+
+
+# No package cycle on the trusted side.
+
+TRUSTED_PACKAGES = (
+    "arbo_mcp.host",
+    "arbo_mcp.host.agents",
+    "arbo_mcp.experiments",
+    "oracle",
+    "oracle.executors",
+)
+"""The packages whose import graph must be acyclic; a module belongs to the longest one it lies in."""
+PENDING_EDGES = {
+    ("arbo_mcp.host", "arbo_mcp.experiments"): "the `arbo` command root, arbo_mcp/host/cli.py, imports the "
+    "experiment commands (arbo_mcp.experiments.cli); the command root moves above host and experiments "
+    "(arbo_mcp/cli/, issue 22 section 2), and experiments keep importing host",
+    ("oracle", "oracle.executors"): "the oracle's root (oracle/__init__.py) and evaluate_batch "
+    "(oracle/batch.py) import the executors, which import the oracle's evaluation, results and "
+    "recording: the executors layer above the oracle's core, so the core's imports of them go (the "
+    "oracle's refactor into evaluate(job), issue 22 section 1)",
+}
+"""Edges of today's graph that close a cycle and that work in progress removes: each is named, and its
+own strict xfail below fails the day it is gone, so that its entry here goes too."""
+
+
+def package_node(name: str) -> str | None:
+    """The trusted package `name` lies in (the longest that holds it), or None."""
+    holding = [p for p in TRUSTED_PACKAGES if _within(name, p)]
+    return max(holding, key=len) if holding else None
+
+
+def package_graph() -> dict[tuple[str, str], list[str]]:
+    """Every import between two trusted packages, as (importer, imported) -> where, from the source of
+    every module (imports inside functions and under TYPE_CHECKING included)."""
+    edges: dict[tuple[str, str], list[str]] = {}
+    for root in ("arbo_mcp.host", "arbo_mcp.experiments", "oracle"):
+        for path in source_files(root):
+            module = package_of(path) if path.name == "__init__.py" else f"{package_of(path)}.{path.stem}"
+            here = package_node(module)
+            for line, name in imports_in(path, package_of(path)):
+                there = package_node(name)
+                if there is not None and there != here:
+                    edges.setdefault((here, there), []).append(
+                        f"{path.relative_to(ROOT)}:{line} imports {name}"
+                    )
+    return edges
+
+
+def cycles(edges: set[tuple[str, str]]) -> list[list[str]]:
+    """The groups of nodes that reach one another along `edges` (each sorted), in sorted order."""
+    nodes = sorted({n for edge in edges for n in edge})
+    reach = {(a, b) for a, b in edges}
+    for k, i, j in itertools.product(nodes, repeat=3):  # Floyd-Warshall's closure: k outermost
+        if (i, k) in reach and (k, j) in reach:
+            reach.add((i, j))
+    groups = {tuple(sorted({a} | {b for b in nodes if (a, b) in reach and (b, a) in reach})) for a in nodes}
+    return sorted(list(g) for g in groups if len(g) > 1)
+
+
+def test_the_cycle_finder_names_every_package_of_a_cycle_and_nothing_outside_it():
+    assert cycles({("a", "b"), ("b", "c"), ("c", "a"), ("c", "d"), ("d", "e")}) == [["a", "b", "c"]]
+    assert cycles({("a", "b"), ("b", "a"), ("c", "d"), ("d", "c"), ("b", "c")}) == [["a", "b"], ["c", "d"]]
+    assert cycles({("a", "b"), ("b", "c")}) == []
+
+
+def test_the_trusted_packages_import_one_another_without_a_cycle():
+    graph = package_graph()
+    # The graph is read from the real source: these edges are the host's design, not an accident.
+    assert {("arbo_mcp.host", "arbo_mcp.host.agents"), ("arbo_mcp.host", "oracle")} <= set(graph)
+    found = cycles(set(graph) - set(PENDING_EDGES))
+    where = {edge: graph[edge] for edge in graph if any(set(edge) <= set(c) for c in found)}
+    assert found == [], where
+
+
+def test_the_agent_launch_never_imports_the_rest_of_the_host():
+    assert package_graph().get(("arbo_mcp.host.agents", "arbo_mcp.host")) is None
+
+
+@pytest.mark.parametrize(
+    "edge",
+    [
+        pytest.param(edge, marks=pytest.mark.xfail(strict=True, reason=why), id=f"{edge[0]}->{edge[1]}")
+        for edge, why in PENDING_EDGES.items()
+    ],
+)
+def test_no_pending_edge_is_left(edge):
+    assert package_graph().get(edge) is None

@@ -2,7 +2,8 @@
 any model behind a Chat Completions endpoint, over the run's MCP server.
 
 The round prompt comes on stdin (the host renders it); with nothing on stdin the loop asks the server
-for its `reward_design` prompt. The last line on stdout is the usage line (see usage.py). Exit status:
+for the one prompt it offers (`reward_design`), found with `list_prompts`: this client knows the server
+by its MCP surface alone. The last line on stdout is the usage line (see usage.py). Exit status:
 0 when the round was committed, 1 when the loop ended without a commit, 2 when it could not start.
 
 With `--session` (the host's launch under the schedule `none`) it plays every round of the search in
@@ -18,7 +19,6 @@ from pathlib import Path
 import anyio
 from mcp import Client
 
-from arbo_mcp.workspace.prompts import INSTRUCTION_NAME
 from clients.openai_agent import preflight
 from clients.openai_agent.loop import Settings, TranscriptLog, chat_client, run_round, run_session
 from clients.openai_agent.usage import Usage
@@ -103,9 +103,7 @@ async def _propose(args: argparse.Namespace, settings: Settings, key: str, promp
     try:
         async with Client(server_parameters(run, args.server_command)) as mcp:
             if not prompt.strip():
-                fetched = await mcp.get_prompt(INSTRUCTION_NAME)
-                prompt = "\n\n".join(getattr(m.content, "text", "") for m in fetched.messages)
-                log.note(f"no prompt on stdin: using the server's {INSTRUCTION_NAME} prompt")
+                prompt = await _server_prompt(mcp, log)
             if args.session:
                 usage = await run_session(mcp, chat, settings, prompt, log, _print_usage)
             else:
@@ -116,6 +114,18 @@ async def _propose(args: argparse.Namespace, settings: Settings, key: str, promp
         await chat.close()
     # Tokens already spent are reported even if the session broke on the way out.
     return usage
+
+
+async def _server_prompt(mcp: Client, log: TranscriptLog) -> str:
+    # The round prompt, from the server: the one prompt it offers.
+    offered = [p.name for p in (await mcp.list_prompts()).prompts]
+    if len(offered) != 1:
+        raise RuntimeError(
+            f"the server offers the prompts {offered}, not the one round prompt this client reads"
+        )
+    fetched = await mcp.get_prompt(offered[0])
+    log.note(f"no prompt on stdin: using the server's {offered[0]} prompt")
+    return "\n\n".join(getattr(m.content, "text", "") for m in fetched.messages)
 
 
 def _print_usage(usage: Usage) -> None:
