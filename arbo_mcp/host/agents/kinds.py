@@ -96,12 +96,13 @@ class AgentKind:
     """Its own N_max from its settings (a baseline's batch size), if it fixes one."""
 
 
-def kind_of(agent: str) -> AgentKind:
-    """The kind of `--agent agent`; a ValueError whose sentence lists the valid names if it has none."""
+def kind_of(agent: str, called: str = "agent") -> AgentKind:
+    """The kind of `--agent agent`; if it has none, a ValueError whose sentence names the option as
+    `called` (`--agent`, an experiment's `agent` key) and lists the valid names."""
     kind = _find(agent)
     if kind is None or not _is_member(agent):
         raise ValueError(
-            f"agent {agent!r}: use one of {', '.join(AGENTS)} or '{COMMAND_PREFIX}<shell command>'"
+            f"{called} {agent!r}: use one of {', '.join(AGENTS)} or '{COMMAND_PREFIX}<shell command>'"
         )
     return kind
 
