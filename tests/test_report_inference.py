@@ -24,8 +24,8 @@ from arbo_mcp.host.journal import Journal, ObservationPrepared
 from arbo_mcp.host.key import load_key
 from arbo_mcp.host.signed_record import VALIDATION, write_signed
 from arbo_mcp.host.validate import SeedScore, ValidatedCandidate, ValidationResult, validation_path
+from arbo_mcp.shared.atomic import write_atomic
 from arbo_mcp.workspace import CandidateRecord, Observation, ObservationLog, RunLayout
-from arbo_mcp.workspace._atomic import write_atomic
 from arbo_mcp.workspace.observations import line_hash
 from tests.test_experiment_report import candidate, keep_point, make_run
 from tests.test_report_stats import enumerate_stratified, exact_quantiles, pairs_share, trimmed

@@ -28,7 +28,7 @@ from rich.live import Live
 from rich.progress import Progress, SpinnerColumn, TaskID, TextColumn, TimeElapsedColumn
 from rich.text import Text
 
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.errors import ExperimentBusyError, SpecError
 from arbo_mcp.experiments.launch import Job, LocalLauncher, Started, lock_owner, try_lock
 from arbo_mcp.experiments.layout import ExperimentLayout
@@ -45,7 +45,7 @@ from arbo_mcp.experiments.status import (
     started,
     status_table,
 )
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 
 POLL_S = 1.0
 STOP_GRACE_S = 60.0

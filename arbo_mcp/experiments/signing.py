@@ -25,8 +25,8 @@ from arbo_mcp.host.signed_record import REFERENCE_POINT, read_signed, write_sign
 from arbo_mcp.workspace import CandidateRecord
 
 if TYPE_CHECKING:
-    from arbo_mcp.experiments.baselines import Baseline
     from arbo_mcp.experiments.layout import ExperimentLayout
+    from arbo_mcp.experiments.reference_points import Baseline
 
 
 def key_path(layout: ExperimentLayout) -> Path:

@@ -20,7 +20,7 @@ from pydantic import BaseModel, ValidationError
 
 from arbo_mcp.host.errors import UntrustedRecordError
 from arbo_mcp.host.key import sign, verify
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 
 VALIDATION = "validation"
 """The purpose of a run's `host/validation.json` (named by the run id, signed with the run's key)."""

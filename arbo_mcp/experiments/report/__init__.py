@@ -9,14 +9,14 @@ from pathlib import Path
 
 from rich.console import Console
 
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.report import comparisons, figures
 from arbo_mcp.experiments.report.comparisons import ALL_TASKS, across_tasks_tables, method, normalised_scores
 from arbo_mcp.experiments.report.data import Inputs, load, task_spec
 from arbo_mcp.experiments.report.render import Section, markdown, page
 from arbo_mcp.experiments.report.stats import Bootstrap, iqm_estimate
 from arbo_mcp.experiments.report.tables import Table, task_tables
-from arbo_mcp.workspace._atomic import write_atomic
+from arbo_mcp.shared.atomic import write_atomic
 
 __all__ = ["Bootstrap", "Inputs", "Table", "load", "write_report"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import itertools
 
-from arbo_mcp.experiments.baselines import REFERENCE
+from arbo_mcp.experiments.reference_points import REFERENCE
 from arbo_mcp.experiments.report.data import Headline, Inputs
 from arbo_mcp.experiments.report.stats import (
     POWER,

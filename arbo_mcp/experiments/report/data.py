@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Literal
 
 import tasks
-from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
 from arbo_mcp.experiments.report.validation import read_validation, unusable

@@ -19,7 +19,7 @@ from collections.abc import Callable, Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
-from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
+from arbo_mcp.experiments.reference_points import REFERENCE, SPARSE, UNTRAINED
 from arbo_mcp.experiments.report.data import Inputs, task_spec
 from arbo_mcp.experiments.report.stats import Bootstrap, Estimate, profile, profile_band
 
