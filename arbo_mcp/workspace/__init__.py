@@ -13,6 +13,7 @@ from arbo_mcp.workspace.errors import (
     NotInCommitError,
     ObservationLogError,
     RoundFileError,
+    UntrustedFileError,
     WorkspaceError,
     WorkspaceExistsError,
 )
@@ -84,6 +85,7 @@ __all__ = [
     "Series",
     "TokenUsage",
     "Trajectories",
+    "UntrustedFileError",
     "Variant",
     "VariantError",
     "WorkspaceError",

@@ -45,3 +45,8 @@ class NothingToCommitError(GitOpError):
 
 class NotInCommitError(GitOpError):
     """A path or commit asked for does not exist in the workspace's history."""
+
+
+class UntrustedFileError(WorkspaceError):
+    """A path in a folder an agent controls is not what the host reads or writes there (a link, a FIFO,
+    a hard link, too large); the message names it and says what was wrong."""

@@ -1,4 +1,9 @@
-"""Where everything of a run lives (DESIGN.md "Run directory"), and the host's round.json writes."""
+"""Where everything of a run lives (DESIGN.md "Run directory"), and the host's round.json writes.
+
+`.arbo/round.json` lies in the workspace, which an agent with a shell controls: it is written and read
+through `untrusted` (no link followed, on the way or at the file; never a FIFO; a size cap), and a
+`.arbo` that is not a real folder is replaced by one when the round is published.
+"""
 
 from __future__ import annotations
 
@@ -7,9 +12,12 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-from arbo_mcp.workspace._atomic import write_atomic
-from arbo_mcp.workspace.errors import RoundFileError
+from arbo_mcp.workspace.errors import RoundFileError, UntrustedFileError
 from arbo_mcp.workspace.records import RoundState
+from arbo_mcp.workspace.untrusted import read_file, write_file
+
+ROUND_FILE_LIMIT = 1 << 20
+"""The largest round.json read back (a published round is a few kilobytes)."""
 
 
 @dataclass(frozen=True)
@@ -104,18 +112,27 @@ class RunLayout:
 
 
 def write_round(layout: RunLayout, round_state: RoundState) -> None:
-    """Publish `round_state` as `.arbo/round.json`, atomically (temp file, fsync, rename), read-only."""
+    """Publish `round_state` as `.arbo/round.json`, atomically (temp file, fsync, rename), read-only;
+    whatever stands at `.arbo` or at the file (a link, a file, a folder) is replaced, never followed."""
     data = round_state.model_dump_json(indent=2).encode() + b"\n"
-    write_atomic(layout.round_json, data, mode=0o444)
+    layout.workspace.mkdir(parents=True, exist_ok=True)
+    write_file(layout.workspace, _ROUND_FILE, data, mode=0o444, reclaim=True)
 
 
 def read_round(layout: RunLayout) -> RoundState:
-    """The round the host last published."""
+    """The round the host last published; `RoundFileError` if there is none, or none to trust."""
     try:
-        return RoundState.model_validate_json(layout.round_json.read_bytes())
+        data = read_file(layout.workspace, _ROUND_FILE, ROUND_FILE_LIMIT)
     except FileNotFoundError:
         raise RoundFileError(
             f"{layout.round_json} does not exist: the host has not published a round yet"
         ) from None
+    except UntrustedFileError as exc:
+        raise RoundFileError(str(exc)) from None
+    try:
+        return RoundState.model_validate_json(data)
     except ValidationError as exc:
         raise RoundFileError(f"{layout.round_json} does not hold a valid round: {exc}") from None
+
+
+_ROUND_FILE = ".arbo/round.json"

@@ -14,14 +14,15 @@ the head that `append` returned (the host journals it) to `verify(expected_head=
 One writer per log: the host. It keeps its own copy of the log's bytes: `intact()` tells whether the
 file is still that copy, and `restore()` puts the copy back if anything else changed it. The workspace
 mirror is a byte copy, read-only (0444), checked and restored by the host each round, since an agent
-with a shell can still replace it.
+with a shell can still replace it. The mirror lies in ground the agent controls, so it is read and
+written only through `untrusted`: a link, a FIFO or a hard link there is never followed or written
+through, and a `.arbo_history` that is not a real folder is replaced by one.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-import shutil
 import stat
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -29,8 +30,9 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from arbo_mcp.workspace._atomic import fsync_dir, write_atomic
-from arbo_mcp.workspace.errors import ChainBrokenError, ObservationLogError
+from arbo_mcp.workspace.errors import ChainBrokenError, ObservationLogError, UntrustedFileError
 from arbo_mcp.workspace.records import Observation
+from arbo_mcp.workspace.untrusted import read_file, stat_file, write_file
 
 GENESIS = "0" * 64
 """What line 1's `prev_sha256` links to."""
@@ -141,25 +143,24 @@ class ObservationLog:
         return True
 
     def mirror_to(self, path: Path | str) -> None:
-        """Write the read-only workspace copy (`workspace/.arbo_history/observations.jsonl`) atomically."""
-        path = Path(path)
-        _make_real_dir(path.parent)
-        if path.is_dir() and not path.is_symlink():
-            shutil.rmtree(path)
-        write_atomic(path, self._bytes(), mode=MIRROR_MODE)
+        """Write the read-only workspace copy (`workspace/.arbo_history/observations.jsonl`) atomically.
+
+        `path` is `<workspace>/<folder>/<file>`: the workspace is trusted, the folder the host's own (a
+        link or a file in its place is replaced by a real folder), and whatever is at the file replaced.
+        """
+        root, inside = _mirror_place(Path(path))
+        root.mkdir(parents=True, exist_ok=True)
+        write_file(root, inside, self._bytes(), mode=MIRROR_MODE, reclaim=True)
 
     def check_mirror(self, path: Path | str) -> bool:
         """True if the mirror is a read-only regular file, in a real folder, byte for byte this log."""
-        path = Path(path)
+        root, inside = _mirror_place(Path(path))
         try:
-            info = path.lstat()
-        except FileNotFoundError:
+            if stat.S_IMODE(stat_file(root, inside).st_mode) != MIRROR_MODE:
+                return False
+            return read_file(root, inside, len(self._data)) == self._data
+        except (FileNotFoundError, UntrustedFileError):
             return False
-        if path.parent.is_symlink() or not stat.S_ISREG(info.st_mode) or info.st_nlink != 1:
-            return False
-        if stat.S_IMODE(info.st_mode) != MIRROR_MODE or info.st_size != len(self._data):
-            return False
-        return path.read_bytes() == self._data
 
     def restore_mirror(self, path: Path | str) -> bool:
         """Rewrite the mirror if it is not intact; True if it had to be restored (record the event)."""
@@ -260,9 +261,6 @@ def _rfind_newline(f, before: int) -> int:
     return -1
 
 
-def _make_real_dir(directory: Path) -> None:
-    # An agent could swap the mirror's folder for a symlink (say, into host/); the host writes only into
-    # a real folder of the workspace.
-    if directory.is_symlink() or (directory.exists() and not directory.is_dir()):
-        directory.unlink()
-    directory.mkdir(parents=True, exist_ok=True)
+def _mirror_place(path: Path) -> tuple[Path, str]:
+    # The trusted folder (the workspace) and the mirror's path inside it.
+    return path.parent.parent, f"{path.parent.name}/{path.name}"

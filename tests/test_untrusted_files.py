@@ -1,0 +1,379 @@
+"""The host's reads and writes of the workspace as hostile ground (arbo_mcp/workspace/untrusted.py).
+
+Every trick an agent with a shell can leave at a path the host reads or writes is here, on real files:
+links at the leaf and on the way, dangling links, hard links, FIFOs, devices, sockets, folders, files
+past the limit, setuid programs. Reads that could block run in a thread with a bound, and the FIFO is
+released if the bound passes, so a regression fails instead of hanging the suite.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import stat
+import threading
+from pathlib import Path
+
+import pytest
+
+from arbo_mcp.workspace import (
+    ObservationLog,
+    RoundFileError,
+    RoundState,
+    RunLayout,
+    UntrustedFileError,
+    read_round,
+    write_round,
+)
+from arbo_mcp.workspace.untrusted import MAX_DEPTH, clear_setid, read_file, write_file
+
+LIMIT = 1024
+
+
+@pytest.fixture
+def ground(tmp_path: Path) -> Path:
+    """A workspace, and beside it a secret of the host's (what a link would lead to)."""
+    (tmp_path / "workspace" / "notes").mkdir(parents=True)
+    (tmp_path / "host").mkdir()
+    (tmp_path / "host" / "key").write_text("the run's key\n")
+    return tmp_path / "workspace"
+
+
+def secret(ground: Path) -> Path:
+    return ground.parent / "host" / "key"
+
+
+def bounded(action, release=None, seconds: float = 10.0):
+    """`action()`'s result (or its exception) if it ends within `seconds`; `release()` unblocks it if not."""
+    outcome: dict = {}
+
+    def run() -> None:
+        try:
+            outcome["value"] = action()
+        except BaseException as error:  # handed back to the test
+            outcome["error"] = error
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        if release is not None:
+            release()
+        thread.join(seconds)
+        pytest.fail(f"the host blocked for more than {seconds:g} s")
+    if "error" in outcome:
+        raise outcome["error"]
+    return outcome["value"]
+
+
+# read_file
+
+
+def test_a_regular_file_of_one_link_within_the_limit_is_read(ground: Path):
+    (ground / "TASK.md").write_text("the task\n")
+    (ground / "notes" / "a.txt").write_bytes(b"x" * LIMIT)
+    assert read_file(ground, "TASK.md", LIMIT) == b"the task\n"
+    assert read_file(ground, "notes/a.txt", LIMIT) == b"x" * LIMIT
+    assert read_file(ground, "./notes/a.txt", LIMIT) == b"x" * LIMIT
+
+
+def test_a_missing_file_or_folder_is_file_not_found(ground: Path):
+    with pytest.raises(FileNotFoundError):
+        read_file(ground, "TASK.md", LIMIT)
+    with pytest.raises(FileNotFoundError):
+        read_file(ground, "nowhere/TASK.md", LIMIT)
+
+
+def test_a_link_at_the_file_is_refused_and_not_followed(ground: Path):
+    (ground / "TASK.md").symlink_to(secret(ground))
+    with pytest.raises(UntrustedFileError, match=r"TASK\.md is a symbolic link: the host reads only regular"):
+        read_file(ground, "TASK.md", LIMIT)
+
+
+def test_a_link_to_the_hosts_environment_is_refused(ground: Path):
+    (ground / "TASK.md").symlink_to("/proc/self/environ")
+    with pytest.raises(UntrustedFileError, match="symbolic link"):
+        read_file(ground, "TASK.md", LIMIT)
+
+
+def test_a_dangling_link_is_refused_not_taken_for_a_missing_file(ground: Path):
+    (ground / "TASK.md").symlink_to(ground / "gone")
+    with pytest.raises(UntrustedFileError, match="symbolic link"):
+        read_file(ground, "TASK.md", LIMIT)
+
+
+def test_a_link_as_a_folder_on_the_way_is_refused_and_not_followed(ground: Path):
+    (ground / ".arbo").symlink_to(secret(ground).parent)
+    with pytest.raises(UntrustedFileError, match=r"'\.arbo' on the way is a symbolic link, not a folder"):
+        read_file(ground, ".arbo/key", LIMIT)
+    (ground / "deep").mkdir()
+    (ground / "deep" / "link").symlink_to(secret(ground).parent)
+    with pytest.raises(UntrustedFileError, match="'link' on the way is a symbolic link"):
+        read_file(ground, "deep/link/key", LIMIT)
+
+
+def test_a_hard_link_is_refused(ground: Path):
+    os.link(secret(ground), ground / "TASK.md")
+    with pytest.raises(UntrustedFileError, match=r"TASK\.md has 2 hard links"):
+        read_file(ground, "TASK.md", LIMIT)
+
+
+def test_a_fifo_is_refused_at_once_without_blocking(ground: Path):
+    fifo = ground / "TASK.md"
+    os.mkfifo(fifo)
+
+    def release() -> None:
+        os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+
+    with pytest.raises(UntrustedFileError, match=r"TASK\.md is a FIFO"):
+        bounded(lambda: read_file(ground, "TASK.md", LIMIT), release)
+
+
+def test_a_device_is_refused_without_being_opened(ground: Path):
+    try:
+        os.mknod(ground / "zero", 0o666 | stat.S_IFCHR, os.makedev(1, 5))
+    except PermissionError:
+        pytest.skip("this user may not make a device node")
+    with pytest.raises(UntrustedFileError, match="zero is a device"):
+        bounded(lambda: read_file(ground, "zero", LIMIT))
+    (ground / "null").symlink_to("/dev/zero")
+    with pytest.raises(UntrustedFileError, match="symbolic link"):
+        bounded(lambda: read_file(ground, "null", LIMIT))
+
+
+def test_a_socket_and_a_folder_are_refused(ground: Path):
+    server = socket.socket(socket.AF_UNIX)
+    try:
+        server.bind(str(ground / "sock"))
+        with pytest.raises(UntrustedFileError, match="sock is a socket"):
+            read_file(ground, "sock", LIMIT)
+    finally:
+        server.close()
+    with pytest.raises(UntrustedFileError, match="notes is a folder"):
+        read_file(ground, "notes", LIMIT)
+
+
+def test_a_file_over_the_limit_is_refused_without_being_read(ground: Path):
+    (ground / "big").write_bytes(b"x" * (LIMIT + 1))
+    with pytest.raises(UntrustedFileError, match=rf"big is {LIMIT + 1} bytes, over the {LIMIT} bytes"):
+        read_file(ground, "big", LIMIT)
+    sparse = ground / "sparse"
+    with open(sparse, "wb") as f:
+        f.truncate(1 << 40)  # a terabyte of nothing, on disk as nothing
+    with pytest.raises(UntrustedFileError, match="over the"):
+        read_file(ground, "sparse", LIMIT)
+
+
+@pytest.mark.parametrize("path", ["/etc/passwd", "../host/key", "notes/../../host/key", "", "."])
+def test_a_path_outside_the_folder_is_a_programming_error(ground: Path, path: str):
+    with pytest.raises(ValueError, match="is not a relative path inside the folder"):
+        read_file(ground, path, LIMIT)
+
+
+def test_a_root_that_is_a_link_is_refused(ground: Path, tmp_path: Path):
+    (tmp_path / "alias").symlink_to(ground)
+    with pytest.raises(UntrustedFileError, match="alias is not a real folder: the host follows no link"):
+        read_file(tmp_path / "alias", "TASK.md", LIMIT)
+
+
+# write_file
+
+
+def test_a_write_makes_the_folders_and_the_file_with_its_mode(ground: Path):
+    write_file(ground, ".arbo/round.json", b"{}\n", mode=0o444)
+    made = ground / ".arbo" / "round.json"
+    assert made.read_bytes() == b"{}\n"
+    assert stat.S_IMODE(made.stat().st_mode) == 0o444
+    write_file(ground, ".arbo/round.json", b"{ }\n", mode=0o444)  # over a read-only file of its own
+    assert made.read_bytes() == b"{ }\n"
+    assert sorted(p.name for p in (ground / ".arbo").iterdir()) == ["round.json"]  # no temp file left
+
+
+def test_a_write_replaces_a_link_at_the_file_and_never_writes_through_it(ground: Path):
+    (ground / "round.json").symlink_to(secret(ground))
+    write_file(ground, "round.json", b"new\n")
+    assert not (ground / "round.json").is_symlink()
+    assert (ground / "round.json").read_bytes() == b"new\n"
+    assert secret(ground).read_text() == "the run's key\n"
+
+
+def test_a_write_replaces_a_hard_link_and_leaves_the_other_name_as_it_was(ground: Path):
+    os.link(secret(ground), ground / "round.json")
+    write_file(ground, "round.json", b"new\n")
+    assert secret(ground).read_text() == "the run's key\n"
+    assert secret(ground).stat().st_nlink == 1
+    assert (ground / "round.json").stat().st_nlink == 1
+
+
+def test_a_write_replaces_a_fifo_without_blocking(ground: Path):
+    os.mkfifo(ground / "round.json")
+    bounded(lambda: write_file(ground, "round.json", b"new\n"))
+    assert (ground / "round.json").read_bytes() == b"new\n"
+
+
+def test_a_link_as_a_folder_on_the_way_is_refused_unless_the_host_reclaims_the_folder(ground: Path):
+    target = secret(ground).parent
+    (ground / ".arbo").symlink_to(target)
+    with pytest.raises(UntrustedFileError, match=r"'\.arbo' on the way is a symbolic link"):
+        write_file(ground, ".arbo/round.json", b"{}\n")
+    assert not (target / "round.json").exists()
+    write_file(ground, ".arbo/round.json", b"{}\n", reclaim=True)
+    assert (ground / ".arbo").is_dir()
+    assert not (ground / ".arbo").is_symlink()
+    assert (ground / ".arbo" / "round.json").read_bytes() == b"{}\n"
+    assert sorted(p.name for p in target.iterdir()) == ["key"]
+
+
+def test_a_dangling_link_or_a_file_in_a_folders_place_is_reclaimed(ground: Path):
+    (ground / ".arbo").symlink_to("/some/dir/that/is/not/there")
+    write_file(ground, ".arbo/round.json", b"{}\n", reclaim=True)
+    assert (ground / ".arbo" / "round.json").read_bytes() == b"{}\n"
+    (ground / ".arbo_history").write_text("a file where the folder was")
+    with pytest.raises(UntrustedFileError, match="is a file, not a folder"):
+        write_file(ground, ".arbo_history/observations.jsonl", b"")
+    write_file(ground, ".arbo_history/observations.jsonl", b"line\n", reclaim=True)
+    assert (ground / ".arbo_history" / "observations.jsonl").read_bytes() == b"line\n"
+
+
+def test_a_folder_at_the_files_name_is_refused_unless_reclaimed(ground: Path):
+    (ground / ".arbo" / "round.json" / "inside").mkdir(parents=True)
+    with pytest.raises(UntrustedFileError, match=r"round\.json is a folder: the host writes a file there"):
+        write_file(ground, ".arbo/round.json", b"{}\n")
+    write_file(ground, ".arbo/round.json", b"{}\n", reclaim=True)
+    assert (ground / ".arbo" / "round.json").read_bytes() == b"{}\n"
+
+
+def test_a_link_inside_a_folder_at_the_files_name_is_removed_not_followed(ground: Path):
+    (ground / "round.json").mkdir()
+    (ground / "round.json" / "host").symlink_to(secret(ground).parent)
+    write_file(ground, "round.json", b"{}\n", reclaim=True)
+    assert secret(ground).read_text() == "the run's key\n"
+
+
+# clear_setid
+
+
+def test_setuid_and_setgid_bits_are_cleared_and_nothing_else_changes(ground: Path):
+    program = ground / "py"
+    program.write_bytes(b"\x7fELF")
+    program.chmod(0o4755)
+    group = ground / "notes" / "g"
+    group.write_text("")
+    group.chmod(0o2750)
+    (ground / "notes").chmod(0o2755)
+    plain = ground / "plain.txt"
+    plain.write_text("")
+    plain.chmod(0o640)
+    sweep = clear_setid(ground)
+    assert sorted(sweep.cleared) == ["notes", "notes/g", "py"]
+    assert sweep.closed == []
+    assert stat.S_IMODE(program.stat().st_mode) == 0o755
+    assert stat.S_IMODE(group.stat().st_mode) == 0o750
+    assert stat.S_IMODE((ground / "notes").stat().st_mode) == 0o755
+    assert stat.S_IMODE(plain.stat().st_mode) == 0o640
+    assert clear_setid(ground).cleared == []
+
+
+def test_a_setuid_file_the_owner_cannot_read_and_one_in_an_unreadable_folder_are_cleared(ground: Path):
+    hidden = ground / "locked"
+    hidden.mkdir()
+    inside = hidden / "py"
+    inside.write_text("")
+    inside.chmod(0o4111)
+    hidden.chmod(0)
+    try:
+        sweep = clear_setid(ground)
+        assert "locked/py" in sweep.cleared
+    finally:
+        hidden.chmod(0o755)
+    assert stat.S_IMODE(inside.stat().st_mode) == 0o111
+
+
+def test_a_link_to_a_setuid_file_outside_is_not_followed(ground: Path):
+    outside = ground.parent / "host" / "tool"
+    outside.write_text("")
+    outside.chmod(0o4755)
+    (ground / "tool").symlink_to(outside)
+    (ground / "dir").symlink_to(outside.parent)
+    assert clear_setid(ground).cleared == []
+    assert stat.S_IMODE(outside.stat().st_mode) == 0o4755
+
+
+def test_folders_deeper_than_the_walk_are_closed_to_other_users(ground: Path):
+    deep = ground
+    for _ in range(MAX_DEPTH + 2):
+        deep = deep / "d"
+    deep.mkdir(parents=True)
+    (deep / "py").write_text("")
+    (deep / "py").chmod(0o4755)
+    sweep = clear_setid(ground)
+    closed = ground.joinpath(*["d"] * (MAX_DEPTH + 1))
+    assert sweep.closed == ["/".join(["d"] * (MAX_DEPTH + 1))]
+    assert stat.S_IMODE(closed.stat().st_mode) & 0o077 == 0
+
+
+# The workspace files the host keeps there: the round file (F4, F5) and the observations mirror.
+
+
+def published(layout: RunLayout) -> RoundState:
+    from tests.test_workspace_records import round_state
+
+    state = RoundState.model_validate(round_state())
+    write_round(layout, state)
+    return state
+
+
+def test_a_dot_arbo_link_is_replaced_when_the_host_publishes_the_round(tmp_path: Path):
+    layout = RunLayout(tmp_path / "run")
+    layout.workspace.mkdir(parents=True)
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    layout.arbo_dir.symlink_to(elsewhere)
+    state = published(layout)
+    assert list(elsewhere.iterdir()) == []
+    assert not layout.arbo_dir.is_symlink()
+    assert read_round(layout) == state
+
+
+def test_a_dangling_dot_arbo_link_is_replaced_not_a_traceback(tmp_path: Path):
+    layout = RunLayout(tmp_path / "run")
+    layout.workspace.mkdir(parents=True)
+    layout.arbo_dir.symlink_to("/some/dir/that/is/not/there")
+    with pytest.raises(RoundFileError, match="symbolic link"):
+        read_round(layout)
+    state = published(layout)
+    assert read_round(layout) == state
+
+
+def test_a_round_file_swapped_for_a_fifo_or_a_link_is_refused_at_once(tmp_path: Path):
+    layout = RunLayout(tmp_path / "run")
+    layout.workspace.mkdir(parents=True)
+    published(layout)
+    layout.round_json.unlink()
+    os.mkfifo(layout.round_json)
+    with pytest.raises(RoundFileError, match=r"round\.json is a FIFO"):
+        bounded(
+            lambda: read_round(layout),
+            lambda: os.close(os.open(layout.round_json, os.O_WRONLY | os.O_NONBLOCK)),
+        )
+    layout.round_json.unlink()
+    (tmp_path / "key").write_text("secret")
+    layout.round_json.symlink_to(tmp_path / "key")
+    with pytest.raises(RoundFileError, match="symbolic link") as refused:
+        read_round(layout)
+    assert "secret" not in str(refused.value)
+
+
+def test_a_mirror_swapped_for_a_fifo_is_restored_without_blocking(tmp_path: Path):
+    from tests.test_observation_log import observation
+
+    layout = RunLayout(tmp_path)
+    log = ObservationLog(layout.observations)
+    layout.host.mkdir()
+    log.append(observation(1))
+    log.mirror_to(layout.mirror)
+    layout.mirror.unlink()
+    os.mkfifo(layout.mirror)
+    assert bounded(lambda: log.restore_mirror(layout.mirror)) is True
+    assert layout.mirror.read_bytes() == log.path.read_bytes()
+    assert stat.S_IMODE(layout.mirror.stat().st_mode) == 0o444
