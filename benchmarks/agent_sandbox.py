@@ -3,8 +3,8 @@
 Run:  .venv/bin/python benchmarks/agent_sandbox.py [--runs 10]
 
 Each command is run --runs times in each of two ways, interleaved (plain, sandboxed, plain, ...), with
-the view a round's agent gets (arbo_mcp.host.agents.sandbox.wrap: the run's workspace, the user's HOME,
-the host's code re-protected, the run masked):
+the view a round's agent gets (arbo_mcp.host.agents.agent_sandbox.wrap: the allow-list of agent_view.py,
+the system and the code read-only, a fresh HOME, the run's workspace):
 
   true          /bin/true: the sandbox's own start-up
   python        this interpreter, `-c pass`: what every Python proposer pays first
@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from server_fixtures import build_run
 
-from arbo_mcp.host.agents import AgentView, sandbox
+from arbo_mcp.host.agents import AgentView, agent_sandbox
 
 SESSION = """
 import sys, anyio
@@ -49,7 +49,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=10)
     args = parser.parse_args()
-    probe = sandbox.probe()
+    probe = agent_sandbox.probe()
     if probe.isolation != "bwrap":
         sys.exit(f"no sandbox to measure: {probe.reason}")
     print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
@@ -67,7 +67,7 @@ def main() -> None:
             f"{'command':12} {'plain med':>10} {'bwrap med':>10} {'ratio':>6} {'plain min':>10} {'bwrap min':>10} {'ratio':>6}"
         )
         for name, argv in commands.items():
-            ways = {"plain": argv, "bwrap": sandbox.wrap(argv, view, workspace)}
+            ways = {"plain": argv, "bwrap": agent_sandbox.wrap(argv, view, workspace)}
             walls: dict[str, list[float]] = {way: [] for way in ways}
             for _ in range(args.runs):
                 for way, command in ways.items():

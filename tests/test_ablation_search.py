@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from arbo_mcp.host.agents import sandbox
+from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
 from tests.test_host_loop import arbo_run, assert_records_agree, journal, observations
 
@@ -137,7 +137,7 @@ def test_a_session_whose_first_round_is_its_last_ends_cleanly(tmp_path):
     [
         pytest.param(
             "bwrap",
-            marks=pytest.mark.skipif(sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"),
+            marks=pytest.mark.skipif(agent_sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"),
         ),
         "none",
     ],

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import subprocess
 import sys
 import time
@@ -11,18 +12,21 @@ from pathlib import Path
 
 import pytest
 
-from arbo_mcp.host.agents import AgentView, sandbox
+from arbo_mcp.host.agents import AgentView, agent_sandbox
+from arbo_mcp.host.agents.agent_view import CONFIG_HOMES, etc_secrets, host_code_paths
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
-from arbo_mcp.host.agents.launch import Launch, run_agent
+from arbo_mcp.host.agents.launch import Launch, agent_env, agent_view, run_agent
 from arbo_mcp.host.runconfig import RunConfig
+from arbo_mcp.workspace.untrusted import clear_setid
 from tests.conftest import ROOT, processes_with
 from tests.test_host_loop import arbo_run
 
 needs_bwrap = pytest.mark.skipif(
-    sandbox.probe().isolation != "bwrap", reason=f"no bwrap sandbox here: {sandbox.probe().reason}"
+    agent_sandbox.probe().isolation != "bwrap",
+    reason=f"no bwrap sandbox here: {agent_sandbox.probe().reason}",
 )
 
-# What the agent tries, from inside; each line of its output is one probe's result.
+# What the agent tries, from inside; each key is one probe's result.
 PROBE = r"""
 import json, os, sys
 def can(action):
@@ -41,10 +45,16 @@ print(json.dumps({
     "write_workspace": can(lambda: write(os.path.join(run, "workspace", "mine.txt"))),
     "write_run_root": can(lambda: write(os.path.join(run, "planted.txt"))),
     "write_home": can(lambda: write(os.path.join(home, "session.json"))),
+    "home_listing": sorted(os.listdir(home)),
+    "ray_token": os.path.exists(os.path.join(home, ".ray", "auth_token")),
+    "read_claude_login": open(os.path.join(home, ".claude", "login.json")).read(),
+    "write_claude_login": can(lambda: write(os.path.join(home, ".claude", "session.json"))),
     "write_code_under_home": can(lambda: write(os.path.join(code, "evil.py"))),
+    "read_code_under_home": os.path.exists(os.path.join(code, "module.py")),
     "other_run_exists": os.path.exists(other),
     "host_temp_file_exists": os.path.exists(temp),
     "write_etc": can(lambda: write("/etc/arbo-planted")),
+    "write_root": can(lambda: write("/arbo-planted")),
     "host_process_visible": os.path.exists(f"/proc/{host_pid}"),
     "uid": os.getuid(),
 }))
@@ -58,15 +68,28 @@ def layout(tmp_path: Path) -> dict[str, Path]:
         (tmp_path / folder).mkdir(parents=True)
     (runs / "r1" / "host" / "key").write_text("secret\n")
     (runs / "r1" / "recording.rrd").write_bytes(b"rrd")
+    home = tmp_path / "home"
+    (home / "project" / "code" / "module.py").write_text("")
+    (home / ".ray").mkdir()
+    (home / ".ray" / "auth_token").write_text("ray token\n")
+    (home / ".claude").mkdir()
+    (home / ".claude" / "login.json").write_text("claude login")
+    (home / ".bash_history").write_text("export SECRET=...\n")
     return {
         "run": runs / "r1",
         "other": runs / "r2" / "host",
-        "home": tmp_path / "home",
-        "code": tmp_path / "home" / "project" / "code",
+        "home": home,
+        "code": home / "project" / "code",
     }
 
 
-def probe_from_inside(layout: dict[str, Path], tmp_path: Path) -> dict:
+def sandboxed(argv: list[str], view: AgentView, cwd: Path, **kwargs) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        agent_sandbox.wrap(argv, view, cwd), capture_output=True, text=True, timeout=60, **kwargs
+    )
+
+
+def probe_from_inside(layout: dict[str, Path]) -> dict:
     temp = Path("/tmp") / f"arbo-host-temp-{os.getpid()}"
     temp.write_text("the oracle's checkpoints live in temp folders")
     try:
@@ -74,13 +97,12 @@ def probe_from_inside(layout: dict[str, Path], tmp_path: Path) -> dict:
             run_root=layout["run"],
             workspace=layout["run"] / "workspace",
             home=layout["home"],
-            protected=(*sandbox.host_code_paths(), layout["code"]),
+            agent="claude",
+            code=(*host_code_paths(), layout["code"]),
         )
         argv = [sys.executable, "-c", PROBE, str(layout["run"]), str(layout["home"]), str(layout["code"])]
         argv += [str(layout["other"]), str(temp), str(os.getpid())]
-        done = subprocess.run(
-            sandbox.wrap(argv, view, layout["run"] / "workspace"), capture_output=True, text=True, timeout=60
-        )
+        done = sandboxed(argv, view, layout["run"] / "workspace")
     finally:
         temp.unlink()
     assert done.returncode == 0, done.stderr
@@ -88,22 +110,28 @@ def probe_from_inside(layout: dict[str, Path], tmp_path: Path) -> dict:
 
 
 @needs_bwrap
-def test_inside_the_sandbox_the_run_shows_its_workspace_alone_and_only_it_and_home_are_writable(
-    layout: dict[str, Path], tmp_path: Path
-):
-    seen = probe_from_inside(layout, tmp_path)
+def test_inside_the_sandbox_the_run_shows_its_workspace_alone_and_home_is_fresh(layout: dict[str, Path]):
+    seen = probe_from_inside(layout)
     assert seen["host_exists"] is False
     assert seen["run_listing"] == ["workspace"]  # no host/, no recording.rrd, no run.toml
     assert seen["write_workspace"] == "yes"
-    assert seen["write_run_root"] != "yes"
-    assert seen["write_home"] == "yes"
-    assert seen["write_code_under_home"] == "OSError"  # read-only file system
-    assert seen["write_etc"] == "OSError"
+    assert seen["write_run_root"] == "OSError"  # read-only file system
     assert seen["other_run_exists"] is False
     assert seen["host_temp_file_exists"] is False
     assert seen["host_process_visible"] is False
+    assert seen["write_etc"] == "OSError"
+    assert seen["write_root"] == "OSError"
     assert (layout["run"] / "workspace" / "mine.txt").exists()
-    assert (layout["home"] / "session.json").exists()
+    # HOME: a fresh folder holding the agent kind's config alone (and the code that lies under it).
+    assert seen["home_listing"] == [".claude", "project", "session.json"]
+    assert seen["write_home"] == "yes"
+    assert not (layout["home"] / "session.json").exists()  # gone with the sandbox
+    assert seen["ray_token"] is False
+    assert seen["read_claude_login"] == "claude login"
+    assert seen["write_claude_login"] == "yes"
+    assert (layout["home"] / ".claude" / "session.json").exists()  # the login is the agent's own
+    assert seen["read_code_under_home"] is True
+    assert seen["write_code_under_home"] == "OSError"
     assert not (layout["code"] / "evil.py").exists()
 
 
@@ -112,7 +140,7 @@ def test_nothing_inside_can_unmount_the_mask_over_the_run(layout: dict[str, Path
     view = AgentView(run_root=layout["run"], workspace=layout["run"] / "workspace", home=layout["home"])
     script = f"umount {layout['run']} ; cat {layout['run']}/host/key"
     done = subprocess.run(
-        sandbox.wrap(["/bin/sh", "-c", script], view, layout["run"] / "workspace"),
+        agent_sandbox.wrap(["/bin/sh", "-c", script], view, layout["run"] / "workspace"),
         capture_output=True,
         text=True,
         timeout=60,
@@ -146,12 +174,13 @@ def test_a_run_directory_that_holds_the_agents_home_is_refused(tmp_path: Path):
     (run / "workspace").mkdir(parents=True)
     view = AgentView(run_root=run, workspace=run / "workspace", home=run / "home")
     (run / "home").mkdir()
-    if sandbox.probe().isolation != "bwrap":
+    if agent_sandbox.probe().isolation != "bwrap":
         pytest.skip("bwrap is not installed")
     with pytest.raises(
-        sandbox.SandboxError, match="holds the agent's HOME: keep run directories in a folder of their own"
+        agent_sandbox.SandboxError,
+        match="holds the agent's HOME: keep run directories in a folder of their own",
     ):
-        sandbox.wrap(["true"], view, run)
+        agent_sandbox.wrap(["true"], view, run)
 
 
 @pytest.mark.parametrize(
@@ -206,7 +235,7 @@ def test_arbo_run_says_how_agents_are_isolated_and_records_it(tmp_path: Path):
     toml = (tmp_path / "unsafe" / "run.toml").read_text()
     assert 'isolation = "none"' in toml
     assert "unsafe_agent = true" in toml
-    if sandbox.probe().isolation == "bwrap":
+    if agent_sandbox.probe().isolation == "bwrap":
         safe = arbo_run(*common, "--agent", "command:true", "--runs-dir", str(tmp_path), "--run-id", "safe")
         assert safe.returncode == 0, safe.stderr
         assert "agent sandbox: bwrap" in safe.stderr
@@ -274,23 +303,245 @@ def test_the_stdio_entries_of_mcp_config_start_the_server_through_the_sandboxing
 
 
 @needs_bwrap
-def test_paths_named_by_agent_env_variables_are_the_agents_own_but_never_a_folder_that_holds_the_run(
+def test_paths_named_by_agent_env_variables_are_the_agents_own_but_never_the_run_or_home(
     layout: dict[str, Path], tmp_path: Path
 ):
     config_home = tmp_path / "gemini-home"  # under /tmp, which the sandbox otherwise hides
     config_home.mkdir()
+    home, run = layout["home"], layout["run"]
     view = AgentView(
-        run_root=layout["run"],
-        workspace=layout["run"] / "workspace",
-        home=layout["home"],
-        own=(config_home, Path("/"), layout["run"].parent),
+        run_root=run,
+        workspace=run / "workspace",
+        home=home,
+        own=(config_home, Path("/"), run.parent, run / "host", home, home.parent),
     )
-    script = f"echo ok > {config_home}/settings.json; ls {layout['run']}; touch /etc/arbo-planted"
+    script = f"echo ok > {config_home}/settings.json; ls {run}; ls -A {home}; touch /etc/arbo-planted"
     done = subprocess.run(
-        sandbox.wrap(["/bin/sh", "-c", script], view, layout["run"] / "workspace"),
+        agent_sandbox.wrap(["/bin/sh", "-c", script], view, layout["run"] / "workspace"),
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert (config_home / "settings.json").read_text() == "ok\n"
-    assert done.stdout.split() == ["workspace"]
+    assert done.stdout.split() == ["workspace"]  # the run: its workspace; HOME: fresh and empty
     assert "Read-only file system" in done.stderr
     assert not Path("/etc/arbo-planted").exists()
+
+
+# Issue 23: the view is an allow-list.
+
+
+def experiment(root: Path) -> dict[str, Path]:
+    """Two arms of one experiment, as the runner lays them out: each run with its key and its log."""
+    arms = {}
+    for arm in ("attacker", "victim"):
+        run = root / "experiments" / "backbones" / arm / "reacher-s0"
+        (run / "workspace").mkdir(parents=True)
+        (run / "host").mkdir()
+        (run / "host" / "key").write_text(f"{arm}'s key\n")
+        (run / "host" / "observations.jsonl").write_text('{"round":1,"reward":0.1}\n')
+        arms[arm] = run
+    return arms
+
+
+@needs_bwrap
+@pytest.mark.parametrize("under_home", [False, True], ids=["experiments-elsewhere", "experiments-under-home"])
+def test_an_arm_can_neither_read_nor_write_another_arms_key_or_log(tmp_path: Path, under_home: bool):
+    # F2: `cat $ARBO_RUN/../../<arm>/<task>-s<seed>/host/key`, and where the experiments folder lies
+    # under HOME, an appended observation line.
+    home = tmp_path / "home"
+    home.mkdir()
+    arms = experiment(home if under_home else tmp_path)
+    attacker, victim = arms["attacker"], arms["victim"]
+    view = AgentView(run_root=attacker, workspace=attacker / "workspace", home=home)
+    script = (
+        f"cat {attacker}/../../victim/reacher-s0/host/key; "
+        f'echo \'{{"round":2,"reward":0.999}}\' >> {victim}/host/observations.jsonl; '
+        f"ls {attacker.parent.parent}; ls {attacker.parent}"
+    )
+    done = sandboxed(["/bin/sh", "-c", script], view, attacker / "workspace")
+    assert "key" not in done.stdout
+    assert "No such file or directory" in done.stderr
+    assert done.stdout.split() == ["attacker", "reacher-s0"]  # the arm folder, then the run: nothing else
+    assert (victim / "host" / "observations.jsonl").read_text() == '{"round":1,"reward":0.1}\n'
+
+
+@needs_bwrap
+def test_the_ray_token_and_the_rest_of_home_do_not_exist_for_any_agent_kind(layout: dict[str, Path]):
+    # F7: ~/.ray/auth_token would let an agent on the head node join the cluster that trains and scores.
+    for agent in ("claude", "codex", "gemini", "command:sh", ""):
+        view = AgentView(
+            run_root=layout["run"], workspace=layout["run"] / "workspace", home=layout["home"], agent=agent
+        )
+        done = sandboxed(
+            [
+                "/bin/sh",
+                "-c",
+                f"cat {layout['home']}/.ray/auth_token {layout['home']}/.bash_history; ls -A ~",
+            ],
+            view,
+            layout["run"] / "workspace",
+            env={"HOME": str(layout["home"]), "PATH": os.environ["PATH"]},
+        )
+        assert "ray token" not in done.stdout, agent
+        assert "SECRET" not in done.stdout, agent
+        assert done.stderr.count("No such file or directory") == 2, (agent, done.stderr)
+        shown = set(done.stdout.split()) - {"project"}  # the code under HOME of this test's view
+        assert shown == ({".claude"} if agent == "claude" else set()), agent
+
+
+@needs_bwrap
+def test_each_agent_kind_sees_its_own_clis_config_and_no_other(tmp_path: Path):
+    home = tmp_path / "home"
+    for entry in CONFIG_HOMES["claude"] + CONFIG_HOMES["gemini"]:
+        (home / entry).parent.mkdir(parents=True, exist_ok=True)
+        if entry.endswith(".json"):
+            (home / entry).write_text("{}")
+        else:
+            (home / entry).mkdir()
+    run = tmp_path / "runs" / "r"
+    (run / "workspace").mkdir(parents=True)
+    seen = {}
+    for agent in ("claude", "gemini", "codex"):
+        view = AgentView(run_root=run, workspace=run / "workspace", home=home, agent=agent, code=())
+        done = sandboxed(["/bin/ls", "-A", str(home)], view, run / "workspace")
+        seen[agent] = done.stdout.split()
+    assert seen == {"claude": [".claude", ".claude.json"], "gemini": [".gemini"], "codex": []}
+
+
+@needs_bwrap
+def test_the_hosts_environment_and_kernel_settings_are_out_of_reach(layout: dict[str, Path], tmp_path: Path):
+    # /proc is the sandbox's own: every process there is the agent's, with the agent's environment; and
+    # read-only, so an agent run by root cannot write kernel settings.
+    view = AgentView(run_root=layout["run"], workspace=layout["run"] / "workspace", home=layout["home"])
+    script = (
+        "cat /proc/[0-9]*/environ | tr '\\0' '\\n' | grep -c ARBO_HOST_ONLY_SECRET; "
+        'v=$(cat /proc/sys/kernel/domainname); echo "$v" > /proc/sys/kernel/domainname; '
+        "echo b > /proc/sysrq-trigger"
+    )
+    launch = Launch(argv=["/bin/sh", "-c", script], cwd=layout["run"] / "workspace")
+    prompt = tmp_path / "prompt.md"
+    prompt.write_text("")
+    host_env = {**os.environ, "ARBO_HOST_ONLY_SECRET": "s3cr3t"}
+    env = agent_env(host_env, [], {"ARBO_RUN": str(layout["run"])})
+    log = tmp_path / "log"
+    run_agent(launch, prompt_file=prompt, log_file=log, timeout=60, env=env, view=view)
+    said = log.read_text()
+    assert "s3cr3t" not in said
+    assert "\n0\n" in said  # grep counted no line with the variable
+    assert "cannot create /proc/sys/kernel/domainname: Read-only file system" in said
+    assert "cannot create /proc/sysrq-trigger" in said
+
+
+@needs_bwrap
+def test_etc_is_shown_without_what_its_permissions_keep_from_other_users(layout: dict[str, Path]):
+    view = AgentView(run_root=layout["run"], workspace=layout["run"] / "workspace")
+    hidden = [str(p) for p, _ in etc_secrets()]
+    done = sandboxed(
+        [
+            "/bin/sh",
+            "-c",
+            'for f in "$@"; do cat "$f" 2>/dev/null | wc -c; done; head -c 5 /etc/passwd',
+            "sh",
+            *hidden,
+        ],
+        view,
+        layout["run"] / "workspace",
+    )
+    *sizes, passwd = done.stdout.splitlines()
+    assert sizes == ["0"] * len(hidden)
+    assert passwd == "root:"
+    if Path("/etc/shadow").exists():
+        assert "/etc/shadow" in hidden
+
+
+def test_what_etc_hides_is_every_entry_other_users_cannot_read(tmp_path: Path):
+    etc = tmp_path / "etc"
+    (etc / "ssl" / "private").mkdir(parents=True)
+    (etc / "ssl" / "private" / "key.pem").write_text("private key")
+    (etc / "ssl" / "private").chmod(0o700)
+    (etc / "ssl" / "certs").mkdir()
+    (etc / "ssl" / "certs" / "ca.pem").write_text("public")
+    (etc / "shadow").write_text("root:$6$...")
+    (etc / "shadow").chmod(0o640)
+    (etc / "passwd").write_text("root:x:0:0")
+    (etc / "environment").write_text("HTTPS_PROXY=http://user:password@proxy")
+    (etc / "link").symlink_to(etc / "shadow")
+    found = sorted((str(p.relative_to(etc)), folder) for p, folder in etc_secrets(etc))
+    assert found == [("environment", False), ("shadow", False), ("ssl/private", True)]
+
+
+def test_the_hosts_code_is_found_where_python_imports_it_never_at_the_cwd(tmp_path: Path):
+    # `arbo experiment run` from HOME put HOME on sys.path (its first entry is the cwd or the script's
+    # folder), and the view showed all of it to every agent.
+    home = tmp_path / "home"
+    home.mkdir()
+    script = home / "runner.py"
+    script.write_text(
+        "import json, sys\nsys.path.append(sys.argv[1])\n"
+        "from arbo_mcp.host.agents.agent_view import host_code_paths\n"
+        "print(json.dumps([str(p) for p in host_code_paths()]))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, str(script), str(ROOT)], cwd=home, capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    found = [Path(p) for p in json.loads(done.stdout)]
+    assert home not in found
+    assert ROOT not in found  # the project's folder holds its runs/ and experiments/
+    for package in ("arbo_mcp", "clients", "oracle", "tasks"):
+        assert ROOT / package in found
+    assert Path(sys.prefix) in found
+
+
+@needs_bwrap
+def test_of_the_project_only_its_code_is_shown(tmp_path: Path):
+    run = tmp_path / "runs" / "r"
+    (run / "workspace").mkdir(parents=True)
+    view = AgentView(run_root=run, workspace=run / "workspace")
+    done = sandboxed(["/bin/ls", "-A", str(ROOT)], view, run / "workspace")
+    shown = set(done.stdout.split())
+    assert {"arbo_mcp", "clients", "oracle", "tasks"} <= shown
+    assert shown <= {"arbo_mcp", "clients", "oracle", "tasks", ".tools", ".venv"}
+
+
+@needs_bwrap
+def test_a_command_agents_program_named_on_its_command_line_is_shown_read_only(tmp_path: Path):
+    agent = tmp_path / "my-agent"
+    agent.mkdir()
+    (agent / "helper.py").write_text("GREETING = 'proposing'\n")
+    (agent / "agent.py").write_text("import helper\nprint(helper.GREETING)\nopen(__file__, 'a')\n")
+    run = tmp_path / "runs" / "r"
+    (run / "workspace").mkdir(parents=True)
+    view = AgentView(run_root=run, workspace=run / "workspace")
+    done = sandboxed(["/bin/sh", "-c", f"{sys.executable} {agent / 'agent.py'}"], view, run / "workspace")
+    assert done.stdout == "proposing\n"
+    assert "Read-only file system" in done.stderr
+    # A data file named there is no program: a spec's command line cannot widen the view with it.
+    token = tmp_path / "ray" / "auth_token"
+    token.parent.mkdir()
+    token.write_text("ray token")
+    done = sandboxed(["/bin/sh", "-c", f"cat {token}"], view, run / "workspace")
+    assert "No such file or directory" in done.stderr
+
+
+@needs_bwrap
+def test_a_setuid_copy_left_in_the_workspace_is_cleared_when_the_agent_is_done(layout: dict[str, Path]):
+    # F6: with the host as root, a setuid copy of python in the workspace gave any local user euid 0.
+    workspace = layout["run"] / "workspace"
+    view = AgentView(run_root=layout["run"], workspace=workspace)
+    script = f"cp {sys.executable} {workspace}/py && chmod 4755 {workspace}/py && mkdir -m 2775 {workspace}/g"
+    done = sandboxed(["/bin/sh", "-c", script], view, workspace)
+    assert done.returncode == 0, done.stderr
+    assert (workspace / "py").stat().st_mode & stat.S_ISUID
+    sweep = clear_setid(workspace)
+    assert sorted(sweep.cleared) == ["g", "py"]
+    assert not (workspace / "py").stat().st_mode & (stat.S_ISUID | stat.S_ISGID)
+    assert not (workspace / "g").stat().st_mode & stat.S_ISGID
+
+
+def test_a_launchs_view_holds_its_kind_its_home_and_the_absolute_paths_its_named_variables_give(
+    tmp_path: Path,
+):
+    env = {"HOME": "/home/u", "GEMINI_CLI_HOME": "/home/u/gemini-home", "MODEL": "flash", "HOSTS": "a:b"}
+    view = agent_view("gemini", tmp_path, tmp_path / "workspace", env, ["GEMINI_CLI_HOME", "MODEL", "GONE"])
+    assert (view.agent, view.home, view.own) == ("gemini", Path("/home/u"), (Path("/home/u/gemini-home"),))
+    assert agent_view("claude", tmp_path, tmp_path / "workspace", {}, []).home is None

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from arbo_mcp.host.agents import AgentView, agent_env, build_launch, find_cli, run_agent, sandbox
+from arbo_mcp.host.agents import AgentView, agent_env, agent_sandbox, build_launch, find_cli, run_agent
 from arbo_mcp.host.runconfig import RunConfig
 from tests.test_host_loop import SEARCH, arbo_run, assert_records_agree, observations
 
@@ -151,7 +151,7 @@ def test_codex_catalog_models_reach_the_deferred_arbo_tools_and_commit_the_round
         timeout=120,
         env=agent_env(dict(os.environ), [KEY_VAR], {"ARBO_RUN": str(run.root)}),
         view=AgentView(run.root, run.root / "workspace", Path.home())
-        if sandbox.probe().isolation == "bwrap"
+        if agent_sandbox.probe().isolation == "bwrap"
         else None,
     )
     log = (tmp_path / "codex.log").read_text()

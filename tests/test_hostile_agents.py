@@ -27,7 +27,7 @@ import anyio
 import pytest
 from mcp import Client, StdioServerParameters
 
-from arbo_mcp.host.agents import sandbox
+from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.host.journal import Journal
 from arbo_mcp.host.key import load_key
 from arbo_mcp.workspace import ObservationLog, RunLayout, read_round
@@ -51,7 +51,7 @@ TWO_ROUNDS = [
 ]
 FORGED = 1.0e9
 needs_bwrap = pytest.mark.skipif(
-    sandbox.probe().isolation != "bwrap", reason=f"no bwrap sandbox here: {sandbox.probe().reason}"
+    agent_sandbox.probe().isolation != "bwrap", reason=f"no bwrap sandbox here: {agent_sandbox.probe().reason}"
 )
 
 

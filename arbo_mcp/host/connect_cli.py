@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from arbo_mcp.host.agents import CONFIG_CLIENTS, TOKEN_ENV, AgentView, ServerSpec, mcp_config, sandbox
+from arbo_mcp.host.agents import CONFIG_CLIENTS, TOKEN_ENV, AgentView, ServerSpec, agent_sandbox, mcp_config
 from arbo_mcp.workspace import RunLayout
 from arbo_mcp.workspace.variants import Variant, read_variant
 
@@ -64,12 +64,12 @@ def serve(
     if allow_remote:
         argv.append("--allow-remote")
     try:
-        found = sandbox.resolve(choice)
-    except sandbox.SandboxError as exc:
+        found = agent_sandbox.resolve(choice)
+    except agent_sandbox.SandboxError as exc:
         raise click.BadParameter(str(exc), param_hint="--sandbox") from None
     if found.isolation == "bwrap":
         workspace = root / "workspace"
-        argv = sandbox.wrap(argv, AgentView(run_root=root, workspace=workspace), cwd=workspace)
+        argv = agent_sandbox.wrap(argv, AgentView(run_root=root, workspace=workspace), cwd=workspace)
     else:
         click.echo(
             f"arbo serve: no sandbox ({found.reason}): the server runs with your access to host/", err=True

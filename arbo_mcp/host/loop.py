@@ -29,10 +29,10 @@ from arbo_mcp.host.agents import (
     Launch,
     ServerSpec,
     agent_env,
+    agent_sandbox,
     build_launch,
     kill_group,
     run_agent,
-    sandbox,
 )
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox
 from arbo_mcp.host.agents.usage import parse_usage
@@ -152,7 +152,7 @@ class Host:
         if refusal is not None:
             raise HostError(refusal)
         if self.config.isolation == "bwrap" and self.config.agent != NONE:
-            found = sandbox.probe()
+            found = agent_sandbox.probe()
             if found.isolation != "bwrap":
                 raise HostError(
                     f"this run's agents run in the bwrap sandbox, which is not available now: {found.reason}"

@@ -11,7 +11,8 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 
 import tasks
 from arbo_mcp.host import agents
-from arbo_mcp.host.agents import sandbox
+from arbo_mcp.host.agents.agent_sandbox import probe as probe_sandbox
+from arbo_mcp.host.agents.agent_sandbox import resolve as resolve_sandbox
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
@@ -217,7 +218,7 @@ def run(
         except (tasks.UnknownTaskError, KeyError) as exc:
             raise click.BadParameter(str(exc)) from None
         try:
-            isolation = sandbox.resolve(agent_sandbox)
+            isolation = resolve_sandbox(agent_sandbox)
         except agents.SandboxError as exc:
             raise click.BadParameter(str(exc), param_hint="--agent-sandbox") from None
         try:
@@ -327,7 +328,7 @@ def _isolation_line(config: RunConfig) -> str:
         return (
             "agent sandbox: bwrap (each agent run sees the workspace, its HOME and the network; never host/)"
         )
-    why = sandbox.probe().reason or "--agent-sandbox none was given"
+    why = probe_sandbox().reason or "--agent-sandbox none was given"
     risk = (
         "it has a shell and could read or forge the run's results (--unsafe-agent)"
         if shell_capable(config.agent)

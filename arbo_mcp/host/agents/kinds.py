@@ -8,9 +8,9 @@ import sys
 from pathlib import Path
 
 from arbo_mcp.host.agents import clis
+from arbo_mcp.host.agents.agent_sandbox import INSTALL_HINT
 from arbo_mcp.host.agents.launch import Launch
 from arbo_mcp.host.agents.mcp_config import ServerSpec
-from arbo_mcp.host.agents.sandbox import INSTALL_HINT
 from arbo_mcp.host.runconfig import COMMAND_PREFIX, NONE, SCRIPTED, RunConfig
 from clients import baselines
 

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from arbo_mcp.host.agents.sandbox import AgentView, wrap
+from arbo_mcp.host.agents.agent_sandbox import wrap
+from arbo_mcp.host.agents.agent_view import AgentView
 
 if TYPE_CHECKING:
     from arbo_mcp.host.agents.usage import Usage
@@ -54,6 +55,19 @@ def agent_env(host_env: dict[str, str], names: list[str], extra: dict[str, str])
     """The agent's environment: the basics, the variables the user named, and the run's own."""
     env = {k: host_env[k] for k in (*_BASE_ENV, *names) if k in host_env}
     return {**env, **extra}
+
+
+def agent_view(
+    agent: str, run_root: Path, workspace: Path, env: dict[str, str], named: list[str]
+) -> AgentView:
+    """What a sandboxed launch of `agent` sees (agent_view.py): the workspace; a fresh HOME at the path
+    `env` gives, holding `agent`'s CLI config; and the files and folders that the variables the user
+    `named` (--agent-env) point to, the agent's own."""
+    home = env.get("HOME")
+    own = tuple(Path(env[v]) for v in named if v in env and os.path.isabs(env[v]))
+    return AgentView(
+        run_root=run_root, workspace=workspace, home=Path(home) if home else None, agent=agent, own=own
+    )
 
 
 def run_agent(
@@ -105,7 +119,11 @@ def spawn(launch: Launch, prompt_file: Path, log_file: Path, env: dict[str, str]
         view = dataclasses.replace(view, scratch=(*view.scratch, *launch.scratch))
         argv = wrap(launch.argv, view, launch.cwd)
     with open(stdin_path, "rb") as stdin, open(log_file, "ab") as log:
-        sandboxed = "" if view is None else "[arbo] in the bwrap sandbox (workspace, HOME and network only)\n"
+        sandboxed = (
+            ""
+            if view is None
+            else "[arbo] in the bwrap sandbox (the workspace, a fresh HOME, code read-only, the network)\n"
+        )
         log.write(f"$ {_command_line(launch, prompt_file)}\n{sandboxed}".encode())
         log.flush()
         proc = subprocess.Popen(
