@@ -516,9 +516,10 @@ def test_parameter_draws_scale_every_number_and_keep_its_sign():
     assert params["a"]["scale"] == -2.0
 
 
-def test_llm_written_critic_code_runs_where_it_can_read_but_write_no_file_and_connect_nowhere(tmp_path):
+def test_llm_written_critic_code_runs_where_it_can_read_or_write_no_file_and_connect_nowhere(tmp_path):
     # R*'s critics and modules are the model's code; the proposer's sandbox leaves its state folder and
-    # the workspace writable, so the probe child must not be able to write there (or anywhere).
+    # the workspace writable, so the probe child must not be able to write there (or anywhere), nor read
+    # anything to quote (tests/test_critic_confinement.py has the rest).
     target = tmp_path / "state.json"
     target.write_text("{}")
     listener = socket.create_server(("127.0.0.1", 0))
@@ -538,7 +539,8 @@ def test_llm_written_critic_code_runs_where_it_can_read_but_write_no_file_and_co
                 probe.critic_metrics(code, layout, [[0.0, 0.0]])
             assert target.read_text() == "{}", what
         assert not (tmp_path / "new.txt").exists()
-        readable = f"METRICS = {{'x': 'lower'}}\nSEEN = open({str(target)!r}).read()\n\n\ndef measure(state, action):\n    return {{'x': float(len(SEEN))}}\n"
-        assert probe.critic_metrics(readable, layout, [[0.0, 0.0]]) == {"x": [2.0]}
+        reading = f"METRICS = {{'x': 'lower'}}\nSEEN = open({str(target)!r}).read()\n\n\ndef measure(state, action):\n    return {{'x': float(len(SEEN))}}\n"
+        with pytest.raises(ProbeError, match="PermissionError"):
+            probe.critic_metrics(reading, layout, [[0.0, 0.0]])
     finally:
         listener.close()

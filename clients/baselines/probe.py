@@ -2,25 +2,32 @@
 
 R*'s alignment needs module values and critic metrics at every recorded step. That code is hostile
 input, so it never runs in the proposer's process: each batch goes to a fresh interpreter in isolated
-mode (`python -I`), with an empty environment, a private temporary working directory, and limits on
-memory, CPU time and wall time. Before it runs the functions, the child takes away its own right to
-write anything (Linux Landlock: no file may be written, created, removed, renamed or truncated
-anywhere, no TCP connection made, no signal sent outside it), so the functions cannot touch the
-proposer's state folder, the workspace or the round's log, which the proposer's sandbox leaves
-writable; where the kernel has no Landlock, a zero file-size limit still keeps them from writing a
-byte into any file. The child reads one job on stdin and prints one JSON answer on its pipe; what it
-returns is only numbers, and nothing it does can reach a score (the oracle never sees it). A failure
-is raised as `errors.ProbeError`.
+mode (`python -I`) with an empty environment and a private temporary working directory, in a session
+of its own. The child imports what the code may use (numpy and a few standard modules, `PRELOADED`),
+reads its one job on stdin, and then confines itself for good (confine.py: limits on memory, CPU time
+and file size; a seccomp filter that refuses every new process, program and socket; Landlock, which
+refuses every file access), before the code runs. So the functions can fork nothing, send nothing,
+and read, write or run no file; the host's own containment beside it is the wall clock: past
+`WALL_SECONDS` the child's session is killed.
+
+What comes back is only numbers, or a failure: the exception's type, its message cut to `MESSAGE_CHARS`
+(dropped where Landlock is missing, so that no file read can be quoted), and the lines of the code it
+passed through; nothing it does can reach a score (the oracle never sees it). The child's answer is read
+up to `ANSWER_BYTES`, its other output discarded. A failure is raised as `errors.ProbeError`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import selectors
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -29,32 +36,20 @@ __all__ = ["critic_metrics", "module_values"]
 MEMORY_BYTES = 2 << 30
 CPU_SECONDS = 120
 WALL_SECONDS = 180.0
-
-
-def _run(job: dict[str, Any]) -> dict[str, Any]:
-    # Imported here: this file is also the child's script, run isolated, where the package is not importable.
-    from clients.baselines.errors import ProbeError
-
-    with tempfile.TemporaryDirectory(prefix="arbo-probe-") as scratch:
-        try:
-            done = subprocess.run(
-                [sys.executable, "-I", str(Path(__file__).resolve()), str(MEMORY_BYTES), str(CPU_SECONDS)],
-                input=json.dumps(job),
-                capture_output=True,
-                text=True,
-                timeout=WALL_SECONDS,
-                cwd=scratch,
-                env={"PATH": "/usr/bin:/bin", "HOME": scratch, "OMP_NUM_THREADS": "1"},
-            )
-        except subprocess.TimeoutExpired:
-            raise ProbeError(f"the functions ran past {WALL_SECONDS:g} s") from None
-    try:
-        answer = json.loads(done.stdout.strip().splitlines()[-1])
-    except (IndexError, json.JSONDecodeError):
-        raise ProbeError(f"the probe died ({done.returncode}): {done.stderr.strip()[-500:]}") from None
-    if "error" in answer:
-        raise ProbeError(answer["error"])
-    return answer
+ANSWER_BYTES = 64 << 20
+"""The largest answer read back (values for every recorded step)."""
+MESSAGE_CHARS = 200
+"""How much of a failing function's exception message comes back."""
+PRELOADED = ("math", "statistics", "itertools", "functools", "collections", "operator", "random", "threading")
+"""Standard modules the code may import (besides numpy): nothing is importable once confined."""
+_ALSO_LOADED = ("socket", "subprocess", "signal")
+"""Loaded too, so that what code does with them is refused by the kernel's filters, whatever is imported."""
+_ENV = {
+    "PATH": "/usr/bin:/bin",
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
 
 
 def module_values(
@@ -72,93 +67,168 @@ def critic_metrics(
     return _run({"call": "critic", "code": code, "layout": layout, "rows": rows})["metrics"]
 
 
-# Linux Landlock (linux/landlock.h): the same syscall numbers on every architecture.
-_CREATE_RULESET, _RESTRICT_SELF, _VERSION_FLAG, _NO_NEW_PRIVS = 444, 446, 1, 38
-_WRITES = sum(1 << bit for bit in (1, *range(4, 13)))
-"""write_file, remove_dir/file, make_char/dir/reg/sock/fifo/block/sym: ABI 1."""
-_WRITES_LATER = {2: 1 << 13, 3: 1 << 14, 5: 1 << 15}
-"""refer (ABI 2), truncate (ABI 3), ioctl_dev (ABI 5)."""
+def _run(job: dict[str, Any]) -> dict[str, Any]:
+    # Imported here: this file is also the child's script, run isolated, where the package is not importable.
+    from clients.baselines.errors import ProbeError
 
-
-def forbid_writes() -> str:
-    """Take away this process's (and its children's) right to write to the file system, connect over
-    TCP and signal other processes, for good; which of the two mechanisms held ('landlock' or 'fsize')."""
-    import ctypes
-    import resource
-
-    resource.setrlimit(resource.RLIMIT_FSIZE, (0, 0))  # a write past a file's end fails (EFBIG)
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.syscall.restype = ctypes.c_long
-    abi = libc.syscall(_CREATE_RULESET, None, ctypes.c_size_t(0), ctypes.c_uint32(_VERSION_FLAG))
-    if abi < 1:
-        return "fsize"
-    fs = _WRITES + sum(bit for version, bit in _WRITES_LATER.items() if abi >= version)
-    # handled_access_fs, handled_access_net (ABI 4: bind, connect), scoped (ABI 6: abstract sockets,
-    # signals); the struct is passed only as long as the kernel knows it. No rule is added: everything
-    # handled is denied everywhere, and reading stays allowed.
-    fields = [fs] + ([0b11] if abi >= 4 else []) + ([0b11] if abi >= 6 else [])
-    attr = (ctypes.c_uint64 * len(fields))(*fields)
-    ruleset = libc.syscall(_CREATE_RULESET, ctypes.byref(attr), ctypes.c_size_t(ctypes.sizeof(attr)), 0)
-    if ruleset < 0:
-        return "fsize"
+    with (
+        tempfile.TemporaryDirectory(prefix="arbo-probe-") as scratch,
+        subprocess.Popen(
+            [sys.executable, "-I", str(Path(__file__).resolve()), str(MEMORY_BYTES), str(CPU_SECONDS)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            cwd=scratch,
+            env={**_ENV, "HOME": scratch},
+            start_new_session=True,
+        ) as child,
+    ):
+        try:
+            out, err, late = _exchange(child, json.dumps(job).encode())
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(child.pid, signal.SIGKILL)
+    if late:
+        raise ProbeError(f"the functions ran past {WALL_SECONDS:g} s")
+    if len(out) > ANSWER_BYTES:
+        raise ProbeError(f"the probe answered more than {ANSWER_BYTES >> 20} MB")
     try:
-        if libc.prctl(_NO_NEW_PRIVS, 1, 0, 0, 0) != 0 or libc.syscall(_RESTRICT_SELF, ruleset, 0) != 0:
-            return "fsize"
-    finally:
-        os.close(ruleset)
-    return "landlock"
+        answer = json.loads(out.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        said = err.decode(errors="replace").strip()[-500:]
+        raise ProbeError(f"the probe died ({child.returncode}): {said}") from None
+    if not isinstance(answer, dict) or not isinstance(answer.get("error", ""), str):
+        raise ProbeError("the probe answered something other than values or a failure")
+    if "error" in answer:
+        raise ProbeError(answer["error"])
+    return answer
+
+
+def _exchange(child: subprocess.Popen, job: bytes) -> tuple[bytes, bytes, bool]:
+    """Send the job, read the answer (up to ANSWER_BYTES + 1) and the last of stderr, within WALL_SECONDS;
+    (stdout, stderr tail, whether the wall clock ran out)."""
+    assert child.stdin is not None
+    assert child.stdout is not None
+    assert child.stderr is not None
+    deadline = time.monotonic() + WALL_SECONDS
+    out, err = bytearray(), bytearray()
+    with selectors.DefaultSelector() as selector:
+        os.set_blocking(child.stdin.fileno(), False)
+        selector.register(child.stdin, selectors.EVENT_WRITE)
+        selector.register(child.stdout, selectors.EVENT_READ)
+        selector.register(child.stderr, selectors.EVENT_READ)
+        pending = memoryview(job)
+        while selector.get_map():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return bytes(out), bytes(err), True
+            for key, _ in selector.select(left):
+                if key.fileobj is child.stdin:
+                    try:
+                        pending = pending[os.write(child.stdin.fileno(), pending[: 1 << 16]) :]
+                    except BrokenPipeError:
+                        pending = pending[:0]
+                    if not pending:
+                        selector.unregister(child.stdin)
+                        child.stdin.close()
+                    continue
+                chunk = os.read(key.fileobj.fileno(), 1 << 16)
+                if not chunk:
+                    selector.unregister(key.fileobj)
+                elif key.fileobj is child.stdout:
+                    out += chunk
+                    if len(out) > ANSWER_BYTES:
+                        return bytes(out), bytes(err), False
+                else:
+                    err = (err + chunk)[-4096:]
+    return bytes(out), bytes(err), False
+
+
+def _failure(error: BaseException, landlock: int) -> str:
+    # The exception's type, its message only where no file could be read (Landlock held), and the lines
+    # of the model's code it passed through: nothing else of the child's state.
+    import traceback  # loaded before the child is confined (see _child)
+
+    lines = [
+        f"line {frame.lineno}, in {frame.name}"
+        for frame in traceback.extract_tb(error.__traceback__)
+        if frame.filename == "candidate.py"
+    ]
+    message = str(error)[:MESSAGE_CHARS] if landlock else "(message withheld: files were readable here)"
+    where = f" (at {'; '.join(lines[-3:])})" if lines else ""
+    return f"{type(error).__name__}: {message}{where}"
 
 
 def _child(memory: int, cpu: int) -> None:
-    import resource
-    import traceback
+    import importlib
+    import importlib.util
+    import traceback  # noqa: F401 - for _failure, which runs where nothing can be imported any more
 
-    resource.setrlimit(resource.RLIMIT_AS, (memory, memory))
-    resource.setrlimit(resource.RLIMIT_CPU, (cpu, cpu))
+    spec = importlib.util.spec_from_file_location("_arbo_confine", Path(__file__).with_name("confine.py"))
+    confinement = sys.modules[spec.name] = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(confinement)
+    import numpy as np
+
+    for name in (*PRELOADED, *_ALSO_LOADED):
+        importlib.import_module(name)
+    job = json.loads(sys.stdin.buffer.read())
+    answer_fd = os.dup(1)
+    # The functions' own output goes nowhere: only the answer reaches the proposer.
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
     try:
-        import numpy as np
+        held = confinement.confine(memory, cpu)
+    except (confinement.ConfinementError, OSError) as error:
+        _answer(answer_fd, {"error": f"the functions could not be confined here: {error}"})
+        return
+    try:
+        answer = _evaluate(job, np)
+    except BaseException as error:  # the functions' own failure, reported as text
+        answer = {"error": _failure(error, held.landlock_abi)}
+    _answer(answer_fd, answer)
 
-        forbid_writes()
-        job = json.loads(sys.stdin.read())
-        namespace: dict[str, Any] = {"__name__": "candidate"}
-        exec(compile(job["code"], "candidate.py", "exec"), namespace)
 
-        def unpack(row: list[float]) -> tuple[dict[str, Any], Any]:
-            state, at = {}, 0
-            for name, shape in job["layout"]:
-                size = math.prod(shape)
-                part = np.asarray(row[at : at + size], dtype=np.float64).reshape(shape)
-                part.setflags(write=False)
-                state[name] = part
-                at += size
-            return state, state.pop("action")
+def _evaluate(job: dict[str, Any], np) -> dict[str, Any]:
+    namespace: dict[str, Any] = {"__name__": "candidate"}
+    exec(compile(job["code"], "candidate.py", "exec"), namespace)
 
-        steps = [unpack(row) for row in job["rows"]]
+    def unpack(row: list[float]) -> tuple[dict[str, Any], Any]:
+        state, at = {}, 0
+        for name, shape in job["layout"]:
+            size = math.prod(shape)
+            part = np.asarray(row[at : at + size], dtype=np.float64).reshape(shape)
+            part.setflags(write=False)
+            state[name] = part
+            at += size
+        return state, state.pop("action")
 
-        def number(value: Any, what: str) -> float:
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"{what} is not finite ({value})")
-            return value
+    steps = [unpack(row) for row in job["rows"]]
 
-        if job["call"] == "modules":
-            modules = namespace["_MODULES"]
-            values = []
-            for params in job["params"]:
-                values.append(
-                    {
-                        name: [number(f(s, a, params[name]), name) for s, a in steps]
-                        for name, f in modules.items()
-                    }
-                )
-            answer: dict[str, Any] = {"values": values}
-        else:
-            measured = [namespace["measure"](s, a) for s, a in steps]
-            names = list(namespace["METRICS"])
-            answer = {"metrics": {n: [number(m[n], n) for m in measured] for n in names}}
-    except BaseException:  # the functions' own failure, reported as text
-        answer = {"error": traceback.format_exc(limit=3)[-1500:]}
-    print(json.dumps(answer))
+    def number(value: Any, what: str) -> float:
+        value = float(value)
+        if not math.isfinite(value):
+            raise ValueError(f"{what} is not finite ({value})")
+        return value
+
+    if job["call"] == "modules":
+        modules = namespace["_MODULES"]
+        values = []
+        for params in job["params"]:
+            values.append(
+                {name: [number(f(s, a, params[name]), name) for s, a in steps] for name, f in modules.items()}
+            )
+        return {"values": values}
+    measured = [namespace["measure"](s, a) for s, a in steps]
+    names = list(namespace["METRICS"])
+    return {"metrics": {n: [number(m[n], n) for m in measured] for n in names}}
+
+
+def _answer(fd: int, answer: dict[str, Any]) -> None:
+    data = (json.dumps(answer) + "\n").encode()
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
 
 
 if __name__ == "__main__":
