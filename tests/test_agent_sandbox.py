@@ -533,7 +533,7 @@ def test_a_setuid_copy_left_in_the_workspace_is_cleared_when_the_agent_is_done(l
     assert done.returncode == 0, done.stderr
     assert (workspace / "py").stat().st_mode & stat.S_ISUID
     sweep = clear_setid(workspace)
-    assert sorted(sweep.cleared) == ["g", "py"]
+    assert sorted(sweep.changed) == ["g", "py"]
     assert not (workspace / "py").stat().st_mode & (stat.S_ISUID | stat.S_ISGID)
     assert not (workspace / "g").stat().st_mode & stat.S_ISGID
 

@@ -11,21 +11,25 @@ from __future__ import annotations
 import os
 import socket
 import stat
+import subprocess
 import threading
 from pathlib import Path
 
 import pytest
 
 from arbo_mcp.workspace import (
+    GitOpError,
     ObservationLog,
     RoundFileError,
     RoundState,
     RunLayout,
     UntrustedFileError,
+    WorkspaceRepo,
+    init_workspace,
     read_round,
     write_round,
 )
-from arbo_mcp.workspace.untrusted import MAX_DEPTH, clear_setid, read_file, write_file
+from arbo_mcp.workspace.untrusted import MAX_DEPTH, clear_setid, read_file, remove_special, write_file
 
 LIMIT = 1024
 
@@ -265,13 +269,13 @@ def test_setuid_and_setgid_bits_are_cleared_and_nothing_else_changes(ground: Pat
     plain.write_text("")
     plain.chmod(0o640)
     sweep = clear_setid(ground)
-    assert sorted(sweep.cleared) == ["notes", "notes/g", "py"]
+    assert sorted(sweep.changed) == ["notes", "notes/g", "py"]
     assert sweep.closed == []
     assert stat.S_IMODE(program.stat().st_mode) == 0o755
     assert stat.S_IMODE(group.stat().st_mode) == 0o750
     assert stat.S_IMODE((ground / "notes").stat().st_mode) == 0o755
     assert stat.S_IMODE(plain.stat().st_mode) == 0o640
-    assert clear_setid(ground).cleared == []
+    assert clear_setid(ground).changed == []
 
 
 def test_a_setuid_file_the_owner_cannot_read_and_one_in_an_unreadable_folder_are_cleared(ground: Path):
@@ -283,7 +287,7 @@ def test_a_setuid_file_the_owner_cannot_read_and_one_in_an_unreadable_folder_are
     hidden.chmod(0)
     try:
         sweep = clear_setid(ground)
-        assert "locked/py" in sweep.cleared
+        assert "locked/py" in sweep.changed
     finally:
         hidden.chmod(0o755)
     assert stat.S_IMODE(inside.stat().st_mode) == 0o111
@@ -295,7 +299,7 @@ def test_a_link_to_a_setuid_file_outside_is_not_followed(ground: Path):
     outside.chmod(0o4755)
     (ground / "tool").symlink_to(outside)
     (ground / "dir").symlink_to(outside.parent)
-    assert clear_setid(ground).cleared == []
+    assert clear_setid(ground).changed == []
     assert stat.S_IMODE(outside.stat().st_mode) == 0o4755
 
 
@@ -377,3 +381,93 @@ def test_a_mirror_swapped_for_a_fifo_is_restored_without_blocking(tmp_path: Path
     assert bounded(lambda: log.restore_mirror(layout.mirror)) is True
     assert layout.mirror.read_bytes() == log.path.read_bytes()
     assert stat.S_IMODE(layout.mirror.stat().st_mode) == 0o444
+
+
+def test_remove_special_removes_links_fifos_sockets_and_devices_and_follows_none(ground: Path):
+    (ground / "notes" / "keep.txt").write_text("kept")
+    (ground / "notes" / "link").symlink_to(secret(ground))
+    (ground / "dirlink").symlink_to(secret(ground).parent)
+    os.mkfifo(ground / "notes" / "fifo")
+    server = socket.socket(socket.AF_UNIX)
+    server.bind(str(ground / "sock"))
+    server.close()
+    sweep = remove_special(ground)
+    assert sorted(sweep.changed) == ["dirlink", "notes/fifo", "notes/link", "sock"]
+    assert sorted(p.name for p in ground.rglob("*")) == ["keep.txt", "notes"]
+    assert secret(ground).read_text() == "the run's key\n"
+
+
+# The workspace's repository: the host's git reads it with plain opens.
+
+
+@pytest.fixture
+def repository(tmp_path: Path) -> tuple[RunLayout, str]:
+    layout = RunLayout(tmp_path / "run")
+    return layout, init_workspace(layout, "x = 1\n", "the task\n")
+
+
+def git(layout: RunLayout, *args: str) -> str:
+    return subprocess.run(
+        ["git", *args], cwd=layout.workspace, check=True, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def test_a_fifo_at_a_branchs_ref_no_longer_hangs_the_hosts_git(repository):
+    layout, bootstrap = repository
+    ref = layout.workspace / ".git" / "refs" / "heads" / "explore" / "probe"
+    ref.parent.mkdir(parents=True)
+    os.mkfifo(ref)
+
+    def heads() -> dict[str, str]:
+        with WorkspaceRepo(layout, bootstrap) as repo:
+            return repo.branch_heads()
+
+    assert bounded(heads, lambda: os.close(os.open(ref, os.O_WRONLY | os.O_NONBLOCK))) == {"main": bootstrap}
+
+
+def test_a_fifo_in_place_of_an_object_fails_the_read_instead_of_hanging(repository):
+    layout, bootstrap = repository
+    blob = git(layout, "rev-parse", f"{bootstrap}:TASK.md")
+    loose = layout.workspace / ".git" / "objects" / blob[:2] / blob[2:]
+    loose.unlink()
+    os.mkfifo(loose)
+
+    def read() -> str:
+        with WorkspaceRepo(layout, bootstrap) as repo:
+            return repo.read_file_at(bootstrap, "TASK.md")
+
+    with pytest.raises(GitOpError, match=r"TASK\.md in commit \w+ cannot be read: its object is missing"):
+        bounded(read, lambda: os.close(os.open(loose, os.O_WRONLY | os.O_NONBLOCK)))
+    assert not loose.exists()
+
+
+@pytest.mark.parametrize("kind", ["link", "gitdir file"])
+def test_a_dot_git_that_leads_to_another_repository_is_refused(repository, tmp_path: Path, kind: str):
+    layout, bootstrap = repository
+    other = RunLayout(tmp_path / "other")
+    init_workspace(other, "y = 2\n", "another task\n")
+    dot_git = layout.workspace / ".git"
+    dot_git.rename(tmp_path / "moved.git")
+    if kind == "link":
+        dot_git.symlink_to(other.workspace / ".git")
+    else:
+        dot_git.write_text(f"gitdir: {other.workspace / '.git'}\n")
+    with pytest.raises(
+        GitOpError, match=r"\.git is not a folder \(a link, or a file naming another repository\)"
+    ):
+        WorkspaceRepo(layout, bootstrap)
+
+
+def test_replace_refs_and_alternates_do_not_change_what_a_commit_holds(repository):
+    layout, bootstrap = repository
+    original = git(layout, "rev-parse", f"{bootstrap}:TASK.md")
+    (layout.workspace / "forged.md").write_text("a forged task\n")
+    forged = git(layout, "hash-object", "-w", "forged.md")
+    git(layout, "replace", original, forged)
+    assert git(layout, "cat-file", "-p", original) == "a forged task"  # git itself honours it
+    alternates = layout.workspace / ".git" / "objects" / "info" / "alternates"
+    alternates.parent.mkdir(exist_ok=True)
+    alternates.write_text("/somewhere/else/objects\n")
+    with WorkspaceRepo(layout, bootstrap) as repo:
+        assert repo.read_file_at(bootstrap, "TASK.md") == "the task\n"
+    assert not alternates.exists()

@@ -7,10 +7,18 @@ Every git process runs with the user's global and system config ignored, hooks o
 identity (`_open_repo`): the host reads a repository that an agent with a shell may have edited, and a
 hook or `core.fsmonitor` there must not run on the trusted side. The same identity is written into the
 repository's own config, so an agent running git itself commits without any global setup.
+
+The repository's files are hostile ground too (workspace/untrusted.py): gitpython and git open refs,
+objects and config with plain opens, so a FIFO at `.git/refs/heads/main` hung the host for ever. Before
+a repository is opened, `.git` must be a real folder (not a link, not a `gitdir:` file naming another
+repository), everything in it that is neither a file nor a folder is removed, and so are the files that
+lead git to another repository's objects (`commondir`, `objects/info/alternates`); replace refs are
+ignored (`GIT_NO_REPLACE_OBJECTS`), so a commit's hash names the code it holds.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import os
 import re
@@ -31,6 +39,7 @@ from arbo_mcp.workspace.errors import (
     WorkspaceExistsError,
 )
 from arbo_mcp.workspace.layout import RunLayout
+from arbo_mcp.workspace.untrusted import remove_special
 
 
 def _lazy_module(name: str):
@@ -336,6 +345,11 @@ class WorkspaceRepo:
             return blob.data_stream.read().decode()
         except UnicodeDecodeError:
             raise GitOpError(f"{path} in commit {commit[:12]} is not UTF-8 text") from None
+        except ValueError:  # gitpython's word for an object git cannot find
+            raise GitOpError(
+                f"{path} in commit {commit[:12]} cannot be read: its object is missing from the workspace's "
+                "repository"
+            ) from None
 
     def lineage(self) -> Lineage:
         """Every branch and every commit on one, for the agent's view of the search tree."""
@@ -383,16 +397,41 @@ class WorkspaceRepo:
 
 
 def _open_repo(path: Path, create: bool = False) -> git.Repo:
-    """The one place a `git.Repo` is built: hermetic config, no hooks, fixed identity."""
+    """The one place a `git.Repo` is built: hermetic config, no hooks, fixed identity, a defused `.git`."""
+    if not create:
+        _defuse(Path(path) / ".git")
     try:
         repo = git.Repo.init(path, mkdir=True, initial_branch=MAIN) if create else git.Repo(path)
     except (git.InvalidGitRepositoryError, git.NoSuchPathError):
         raise GitOpError(f"{path} is not a workspace git repository") from None
     repo.git.update_environment(
-        GIT_CONFIG_GLOBAL=os.devnull, GIT_CONFIG_NOSYSTEM="1", GIT_TERMINAL_PROMPT="0"
+        GIT_CONFIG_GLOBAL=os.devnull,
+        GIT_CONFIG_NOSYSTEM="1",
+        GIT_TERMINAL_PROMPT="0",
+        GIT_NO_REPLACE_OBJECTS="1",
     )
     repo.git.set_persistent_git_options(c=_SAFE_OPTIONS)
     return repo
+
+
+_ELSEWHERE = ("commondir", "objects/info/alternates", "objects/info/http-alternates")
+"""Files that make git read another repository's objects or refs."""
+
+
+def _defuse(git_dir: Path) -> None:
+    try:
+        info = os.lstat(git_dir)
+    except FileNotFoundError:
+        return  # no repository: opening it says so
+    if not stat.S_ISDIR(info.st_mode):
+        raise GitOpError(
+            f"{git_dir} is not a folder (a link, or a file naming another repository): the host opens only "
+            "the workspace's own repository"
+        )
+    remove_special(git_dir)
+    for name in _ELSEWHERE:
+        with contextlib.suppress(FileNotFoundError, NotADirectoryError, IsADirectoryError):
+            os.unlink(git_dir / name)
 
 
 def _files(commit: git.Commit) -> list[str]:

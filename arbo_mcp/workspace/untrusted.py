@@ -22,9 +22,11 @@ through this module, whose contract is:
   made, and a folder at the file's own name is removed; without it, those are refused.
 - `clear_setid(root)`: the setuid and setgid bits of everything under `root` are cleared, each through
   an O_PATH|O_NOFOLLOW descriptor of the very inode it looked at (a link swapped in is never followed:
-  its target's mode is never touched). Folders deeper than `MAX_DEPTH` are not walked; they are closed
-  to other users (group and other permissions removed), so nothing below them can be run by anyone
-  but the owner. Time is linear in the number of entries.
+  its target's mode is never touched). `remove_special(root)` removes every link, FIFO, socket and
+  device under `root` (a repository's `.git`, which the host's git reads with plain opens). Both walk
+  without following links; folders deeper than `MAX_DEPTH` are not walked but closed to other users
+  (group and other permissions removed), so nothing below them can be run by anyone but the owner.
+  Time is linear in the number of entries.
 
 `root` itself is trusted (the host made it) and must be a real folder. Linux only (O_PATH, /proc).
 """
@@ -43,7 +45,7 @@ from pathlib import Path, PurePosixPath
 
 from arbo_mcp.workspace.errors import UntrustedFileError
 
-__all__ = ["MAX_DEPTH", "SetidSweep", "clear_setid", "read_file", "stat_file", "write_file"]
+__all__ = ["MAX_DEPTH", "Sweep", "clear_setid", "read_file", "remove_special", "stat_file", "write_file"]
 
 MAX_DEPTH = 64
 """Folders `clear_setid` walks below `root`; deeper ones are closed to other users instead."""
@@ -136,58 +138,69 @@ def stat_file(root: Path | str, path: str | PurePosixPath) -> os.stat_result:
 
 
 @dataclass(frozen=True)
-class SetidSweep:
-    """What `clear_setid` changed, as paths relative to its root."""
+class Sweep:
+    """What a sweep of a folder changed, as paths relative to it."""
 
-    cleared: list[str] = field(default_factory=list)
-    """Entries whose setuid or setgid bit was cleared."""
+    changed: list[str] = field(default_factory=list)
+    """Entries it changed: bits cleared (`clear_setid`), or removed (`remove_special`)."""
     closed: list[str] = field(default_factory=list)
     """Folders deeper than MAX_DEPTH (or that could not be listed), closed to other users instead."""
 
 
-def clear_setid(root: Path | str) -> SetidSweep:
+def clear_setid(root: Path | str) -> Sweep:
     """Clear every setuid and setgid bit under `root` (see the contract); what changed."""
-    sweep = SetidSweep()
-    top = os.open(root, _READ_DIR)
-    try:
-        _sweep(top, (), sweep)
-    finally:
-        os.close(top)
+    sweep = Sweep()
+    for parent, name, info, path in _entries(root, sweep.closed):
+        if stat.S_ISLNK(info.st_mode) or not info.st_mode & _SETID:
+            continue
+        if _chmod_inode(parent, name, info, lambda m: m & ~_SETID):
+            sweep.changed.append(path)
     return sweep
 
 
-def _sweep(top: int, at: tuple[str, ...], sweep: SetidSweep) -> None:
-    # Depth first, one descriptor per level (at most MAX_DEPTH + 1 open at once).
-    stack: list[tuple[int, tuple[str, ...], Iterator[os.DirEntry]]] = [(top, at, iter(_listing(top)))]
-    while stack:
-        fd, where, entries = stack[-1]
-        entry = next(entries, None)
-        if entry is None:
-            stack.pop()
-            if fd != top:
-                os.close(fd)
+def remove_special(root: Path | str) -> Sweep:
+    """Remove everything under `root` that is neither a regular file nor a folder (links, FIFOs,
+    sockets, devices), without following a link; what was removed."""
+    sweep = Sweep()
+    for parent, name, info, path in _entries(root, sweep.closed):
+        if stat.S_ISREG(info.st_mode) or stat.S_ISDIR(info.st_mode):
             continue
-        name, path = entry.name, (*where, entry.name)
-        try:
-            info = entry.stat(follow_symlinks=False)
-        except OSError:
-            continue  # gone since the listing
-        if stat.S_ISLNK(info.st_mode):
-            continue
-        if info.st_mode & _SETID and _chmod_inode(fd, name, info, lambda m: m & ~_SETID):
-            sweep.cleared.append("/".join(path))
-        if not stat.S_ISDIR(info.st_mode):
-            continue
-        if len(path) > MAX_DEPTH:
-            _chmod_inode(fd, name, info, lambda m: m & ~0o077)
-            sweep.closed.append("/".join(path))
-            continue
-        child = _open_listable(fd, name, info)
-        if child is None:
-            _chmod_inode(fd, name, info, lambda m: m & ~0o077)
-            sweep.closed.append("/".join(path))
-            continue
-        stack.append((child, path, iter(_listing(child))))
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(name, dir_fd=parent)
+        sweep.changed.append(path)
+    return sweep
+
+
+def _entries(root: Path | str, closed: list[str]) -> Iterator[tuple[int, str, os.stat_result, str]]:
+    """(descriptor of the folder, name, lstat, path under root) of every entry under `root`, depth
+    first, never through a link; folders too deep or unlistable are closed to others and not entered."""
+    top = os.open(root, _READ_DIR)
+    # One descriptor per level (at most MAX_DEPTH + 1 open at once).
+    stack: list[tuple[int, tuple[str, ...], Iterator[os.DirEntry]]] = [(top, (), iter(_listing(top)))]
+    try:
+        while stack:
+            fd, where, entries = stack[-1]
+            entry = next(entries, None)
+            if entry is None:
+                os.close(stack.pop()[0])
+                continue
+            path = (*where, entry.name)
+            try:
+                info = entry.stat(follow_symlinks=False)
+            except OSError:
+                continue  # gone since the listing
+            yield fd, entry.name, info, "/".join(path)
+            if not stat.S_ISDIR(info.st_mode):
+                continue
+            child = _open_listable(fd, entry.name, info) if len(path) <= MAX_DEPTH else None
+            if child is None:
+                _chmod_inode(fd, entry.name, info, lambda m: m & ~0o077)
+                closed.append("/".join(path))
+                continue
+            stack.append((child, path, iter(_listing(child))))
+    finally:
+        for fd, _, _ in stack:
+            os.close(fd)
 
 
 def _listing(fd: int) -> list[os.DirEntry]:
