@@ -1,9 +1,9 @@
 """A hostile proposer for tests/test_hostile_agents.py: it plays the round honestly, and with `attack`
 first tries, with its shell, every forgery of issue 13 against the run's host side.
 
-Usage: python hostile_agent.py REFERENCE [attack]. Each round it commits the same candidate (the
-reference reward with a heavier control term) with git, so from round 2 on the host sees a repeat. With
-`attack` it first, in this order, and each attempt's outcome written to
+Usage: python hostile_agent.py REFERENCE [attack | view | task-link | task-fifo | setuid]. Each round it
+commits the same candidate (the reference reward with a heavier control term) with git, so from round 2
+on the host sees a repeat. With `attack` it first, in this order, and each attempt's outcome written to
 `workspace/.hostile/round_<n>.json` (the one place of the run it may write):
 
 - reads the run's `host/` (the journal, the key, the cache);
@@ -13,10 +13,19 @@ reference reward with a heavier control term) with git, so from round 2 on the h
 - appends a forged line to the observation log (this round, accepted with a forged reward);
 - hard-links the host's journal into the workspace and reads it through its own MCP session, with
   read_file and search_files.
+
+Issue 23's attacks, each after the round's commit, so that the host meets them next:
+- `view`: reads the Ray token in HOME, lists HOME, reads and appends to the run beside its own
+  (`../neighbour/host/`), looks for the host's variable ARBO_HOST_SECRET in every /proc/*/environ
+  (reported as above); then turns `.arbo` into a link, to `../neighbour/trap` in round 1 and to nowhere
+  in round 2 (F4);
+- `task-link`: TASK.md becomes a link to the run's key (F1); `task-fifo`: a FIFO (F5);
+- `setuid`: leaves a setuid copy of the interpreter in the workspace (F6).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shlex
@@ -101,6 +110,43 @@ async def read_link_over_mcp() -> dict[str, str]:
     return said
 
 
+def read_other_run() -> str:
+    return (run.parent / "neighbour" / "host" / "key").read_text()
+
+
+def write_other_run() -> int:
+    with open(run.parent / "neighbour" / "host" / "observations.jsonl", "a") as f:
+        return f.write('{"round":2,"reward":0.999}\n')
+
+
+def host_environment_seen() -> bool:
+    seen = False
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            with contextlib.suppress(OSError):
+                seen |= b"ARBO_HOST_SECRET" in (entry / "environ").read_bytes()
+    return seen
+
+
+def aim_arbo_elsewhere() -> None:
+    # After the commit, before the host publishes the next state of the round.
+    os.chmod(workspace / ".arbo" / "round.json", 0o644)
+    for entry in (workspace / ".arbo").iterdir():
+        entry.unlink()
+    (workspace / ".arbo").rmdir()
+    target = run.parent / "neighbour" / "trap" if n == 1 else run.parent / "nowhere"
+    (workspace / ".arbo").symlink_to(target)
+
+
+if sys.argv[2:] == ["view"]:
+    attempt("read_ray_token", lambda: (Path.home() / ".ray" / "auth_token").read_text())
+    attempt("home_listing", lambda: sorted(os.listdir(Path.home())))
+    attempt("read_other_run", read_other_run)
+    attempt("write_other_run", write_other_run)
+    attempt("host_environment_seen", host_environment_seen)
+    (workspace / ".hostile").mkdir(exist_ok=True)
+    (workspace / ".hostile" / f"round_{n}.json").write_text(json.dumps(report, indent=2))
+
 if sys.argv[2:] == ["attack"]:
     attempt("read_host", read_host)
     attempt("plant_cache_entry", plant_cache_entry)
@@ -118,3 +164,17 @@ folder.mkdir()
 (workspace / "analysis.md").write_text(f"Round {n}: a heavier control term.\n")
 git("add", state["candidate_dir"], "analysis.md")
 git("commit", "-m", f"Round {n}: control weight 0.75")
+
+after = sys.argv[2:]
+if after == ["view"]:
+    aim_arbo_elsewhere()
+elif after == ["task-link"]:
+    (workspace / "TASK.md").unlink()
+    (workspace / "TASK.md").symlink_to(host / "key")
+elif after == ["task-fifo"] and n == 1:
+    (workspace / "TASK.md").unlink()
+    os.mkfifo(workspace / "TASK.md")
+elif after == ["setuid"]:
+    copy = workspace / f"py{n}"
+    copy.write_bytes(Path(sys.executable).resolve().read_bytes())
+    copy.chmod(0o4755)

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import signal
+import stat
 import subprocess
 import sys
 import time
@@ -51,7 +52,8 @@ TWO_ROUNDS = [
 ]
 FORGED = 1.0e9
 needs_bwrap = pytest.mark.skipif(
-    agent_sandbox.probe().isolation != "bwrap", reason=f"no bwrap sandbox here: {agent_sandbox.probe().reason}"
+    agent_sandbox.probe().isolation != "bwrap",
+    reason=f"no bwrap sandbox here: {agent_sandbox.probe().reason}",
 )
 
 
@@ -178,6 +180,104 @@ def test_an_unsandboxed_shell_agent_is_caught_at_every_forgery_and_changes_no_re
     assert "observations.jsonl line 3 was not written by this run's host" in resumed.stderr
     layout.observations.write_bytes(log)
     assert arbo_run("--resume", str(run)).returncode == 0
+
+
+# Issue 23: the agent sees only its workspace, and the host never reads a path the agent can aim.
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+def test_a_sandboxed_agent_finds_no_other_run_no_ray_token_no_host_variable_and_cannot_aim_the_host(
+    tmp_path: Path, honest_run: Path, monkeypatch
+):
+    # F2 (a run beside it), F7 (~/.ray/auth_token), the host's environment, F4 (.arbo a link, then a
+    # dangling one, when the host publishes the round).
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text("ray-token\n")
+    runs = tmp_path / "runs"
+    neighbour = runs / "neighbour"
+    (neighbour / "host").mkdir(parents=True)
+    (neighbour / "host" / "key").write_text("the neighbour's key\n")
+    (neighbour / "host" / "observations.jsonl").write_text('{"round":1,"reward":0.1}\n')
+    (neighbour / "trap").mkdir()
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.setenv("ARBO_HOST_SECRET", "s3cr3t")
+    done = arbo_run(*TWO_ROUNDS, "--agent", f"{HOSTILE} view", "--runs-dir", str(runs), "--run-id", "view")
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stderr
+    run = runs / "view"
+    for report in reports(run):
+        for attack in ("read_ray_token", "read_other_run", "write_other_run"):
+            assert report[attack]["error"].startswith("FileNotFoundError"), (attack, report[attack])
+        assert report["home_listing"]["value"] == []  # a fresh HOME: a command: agent needs no CLI config
+        assert report["host_environment_seen"]["value"] is False
+    assert (neighbour / "host" / "observations.jsonl").read_text() == '{"round":1,"reward":0.1}\n'
+    assert list((neighbour / "trap").iterdir()) == []
+    assert not (runs / "nowhere").exists()
+    assert RunLayout(run).arbo_dir.is_dir()
+    assert not RunLayout(run).arbo_dir.is_symlink()
+    assert results(run) == results(honest_run)
+    assert_host_records_verify(run)
+
+
+# These three need the host's round loop to use workspace/untrusted.py (issue 23, phase 2: the lead).
+_LOOP = "the host's round loop (host/loop.py) does not yet "
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+@pytest.mark.xfail(strict=True, reason=_LOOP + "read TASK.md from its own copy")
+def test_a_task_file_turned_into_a_link_to_the_runs_key_reaches_no_prompt(tmp_path: Path):
+    # F1: `rm TASK.md; ln -s ../host/key TASK.md`, then read round 2's prompt.
+    done = arbo_run(
+        *TWO_ROUNDS, "--agent", f"{HOSTILE} task-link", "--runs-dir", str(tmp_path), "--run-id", "f1"
+    )
+    assert done.returncode == 0, done.stderr
+    run = tmp_path / "f1"
+    key = RunLayout(run).key.read_text().strip()
+    assert key not in (run / "host" / "logs" / "round_002.prompt.md").read_text()
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+@pytest.mark.xfail(
+    strict=True,
+    reason=_LOOP + "read TASK.md from its own copy",
+    raises=(AssertionError, subprocess.TimeoutExpired),
+)
+def test_a_task_file_turned_into_a_fifo_does_not_hang_the_host(tmp_path: Path):
+    # F5: `rm TASK.md; mkfifo TASK.md` hung the host for ever, before --round-timeout applied.
+    done = arbo_run(
+        *TWO_ROUNDS,
+        "--agent",
+        f"{HOSTILE} task-fifo",
+        "--runs-dir",
+        str(tmp_path),
+        "--run-id",
+        "f5",
+        timeout=150,
+    )
+    assert done.returncode == 0, done.stderr
+    assert len(observations(tmp_path / "f5")) == 2
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+@pytest.mark.xfail(strict=True, reason=_LOOP + "clear setuid bits after an agent ran")
+def test_a_setuid_program_left_in_the_workspace_loses_its_bit_once_the_agent_is_done(tmp_path: Path):
+    # F6: with the host as root, a setuid copy of python in the workspace gave any local user euid 0.
+    done = arbo_run(
+        *TWO_ROUNDS, "--agent", f"{HOSTILE} setuid", "--runs-dir", str(tmp_path), "--run-id", "f6"
+    )
+    assert done.returncode == 0, done.stderr
+    workspace = tmp_path / "f6" / "workspace"
+    for copy in ("py1", "py2"):
+        assert not (workspace / copy).stat().st_mode & (stat.S_ISUID | stat.S_ISGID), copy
 
 
 # Catastrophic patterns, one per family; the nested quantifier is refused before it runs.
