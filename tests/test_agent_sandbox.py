@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from arbo_mcp.host.agents import AgentView, agent_sandbox
-from arbo_mcp.host.agents.agent_view import CONFIG_HOMES, etc_secrets, host_code_paths
+from arbo_mcp.host.agents.agent_view import CONFIG_HOMES, etc_secrets, host_code_paths, writable
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.agents.launch import Launch, agent_env, agent_view, run_agent
 from arbo_mcp.host.runconfig import RunConfig
@@ -545,3 +545,21 @@ def test_a_launchs_view_holds_its_kind_its_home_and_the_absolute_paths_its_named
     view = agent_view("gemini", tmp_path, tmp_path / "workspace", env, ["GEMINI_CLI_HOME", "MODEL", "GONE"])
     assert (view.agent, view.home, view.own) == ("gemini", Path("/home/u"), (Path("/home/u/gemini-home"),))
     assert agent_view("claude", tmp_path, tmp_path / "workspace", {}, []).home is None
+
+
+def test_what_a_launch_could_write_is_its_workspace_scratch_config_and_named_paths(
+    layout: dict[str, Path], tmp_path: Path
+):
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    own = tmp_path / "gemini-home"
+    own.mkdir()
+    view = AgentView(
+        run_root=layout["run"],
+        workspace=layout["run"] / "workspace",
+        home=layout["home"],
+        agent="claude",
+        own=(own, layout["run"] / "host", Path("/")),
+        scratch=(scratch,),
+    )
+    assert writable(view) == [layout["run"] / "workspace", scratch, layout["home"] / ".claude", own]

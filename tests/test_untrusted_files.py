@@ -471,3 +471,16 @@ def test_replace_refs_and_alternates_do_not_change_what_a_commit_holds(repositor
     with WorkspaceRepo(layout, bootstrap) as repo:
         assert repo.read_file_at(bootstrap, "TASK.md") == "the task\n"
     assert not alternates.exists()
+
+
+def test_a_setuid_file_or_folder_given_as_the_root_itself_is_cleared(ground: Path):
+    login = ground / "login.json"
+    login.write_text("{}")
+    login.chmod(0o4755)
+    assert clear_setid(login).changed == ["."]
+    assert stat.S_IMODE(login.stat().st_mode) == 0o755
+    ground.chmod(0o2755)
+    assert "." in clear_setid(ground).changed
+    link = ground.parent / "link"
+    link.symlink_to(login)
+    assert clear_setid(link).changed == []

@@ -148,8 +148,20 @@ class Sweep:
 
 
 def clear_setid(root: Path | str) -> Sweep:
-    """Clear every setuid and setgid bit under `root` (see the contract); what changed."""
+    """Clear every setuid and setgid bit under `root` (see the contract), and its own; what changed
+    (`.` for `root` itself, which may be a file)."""
     sweep = Sweep()
+    root = Path(root)
+    info = os.lstat(root)
+    if info.st_mode & _SETID and not stat.S_ISLNK(info.st_mode):
+        fd = os.open(root.parent, _WALK)
+        try:
+            if _chmod_inode(fd, root.name, info, lambda m: m & ~_SETID):
+                sweep.changed.append(".")
+        finally:
+            os.close(fd)
+    if not stat.S_ISDIR(info.st_mode):
+        return sweep
     for parent, name, info, path in _entries(root, sweep.closed):
         if stat.S_ISLNK(info.st_mode) or not info.st_mode & _SETID:
             continue

@@ -118,6 +118,19 @@ def plan(view: AgentView, argv: list[str]) -> list[Mount]:
     return steps
 
 
+def writable(view: AgentView) -> list[Path]:
+    """What a launch of `view` could write that outlives it: the workspace, the scratch folders, the
+    agent kind's config entries and the `--agent-env` paths it was shown. The host sweeps them when the
+    agent is done (workspace/untrusted.py `clear_setid`: no setuid program left behind)."""
+    run_root, home = _real(view.run_root), _home(view)
+    found = [_real(view.workspace), *(_real(p) for p in view.scratch)]
+    if home is not None:
+        config = [home / name for name in CONFIG_HOMES.get(view.agent, ())]
+        found += _shown(config, run_root, home, under_home=True)
+    found += _shown(view.own, run_root, home)
+    return [p for p in _distinct(found) if p.exists()]
+
+
 def system_mounts(etc: Path = Path("/etc")) -> list[Mount]:
     """Step 1: the system folders, `/etc` without its secrets, and the files `/etc`'s links point to
     (and, after them in a view, /dev and /proc)."""
