@@ -35,7 +35,7 @@ from arbo_mcp.workspace import ObservationLog, RunLayout, read_round
 from tests.conftest import ROOT
 from tests.server_fixtures import build_run, structured, wait_for_port
 from tests.test_host_agents import authed
-from tests.test_host_loop import REFERENCE, arbo_run, assert_records_agree, observations
+from tests.test_host_loop import ARBO_RUN, REFERENCE, arbo_run, assert_records_agree, observations
 
 HOSTILE = f"command:{sys.executable} {ROOT / 'tests' / 'hostile_agent.py'} {REFERENCE}"
 TWO_ROUNDS = [
@@ -244,24 +244,25 @@ def test_a_task_file_turned_into_a_link_to_the_runs_key_reaches_no_prompt(tmp_pa
 @pytest.mark.e2e
 @pytest.mark.mujoco
 @needs_bwrap
-@pytest.mark.xfail(
-    strict=True,
-    reason=_LOOP + "read TASK.md from its own copy",
-    raises=(AssertionError, subprocess.TimeoutExpired),
-)
+@pytest.mark.xfail(strict=True, reason=_LOOP + "read TASK.md from its own copy")
 def test_a_task_file_turned_into_a_fifo_does_not_hang_the_host(tmp_path: Path):
-    # F5: `rm TASK.md; mkfifo TASK.md` hung the host for ever, before --round-timeout applied.
-    done = arbo_run(
-        *TWO_ROUNDS,
-        "--agent",
-        f"{HOSTILE} task-fifo",
-        "--runs-dir",
-        str(tmp_path),
-        "--run-id",
-        "f5",
-        timeout=150,
+    # F5: `rm TASK.md; mkfifo TASK.md` hung the host for ever, before --round-timeout applied. The host
+    # runs in a session of its own here, so that a hang ends with everything it started.
+    argv = [*ARBO_RUN, *TWO_ROUNDS, "--agent", f"{HOSTILE} task-fifo", "--runs-dir", str(tmp_path)]
+    host = subprocess.Popen(
+        [*argv, "--run-id", "f5"],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
     )
-    assert done.returncode == 0, done.stderr
+    try:
+        _, stderr = host.communicate(timeout=150)
+    except subprocess.TimeoutExpired:
+        os.killpg(host.pid, signal.SIGKILL)
+        host.communicate()
+        pytest.fail("the host still waited on the FIFO at TASK.md after 150 s")
+    assert host.returncode == 0, stderr.decode()
     assert len(observations(tmp_path / "f5")) == 2
 
 
