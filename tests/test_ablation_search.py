@@ -137,7 +137,9 @@ def test_a_session_whose_first_round_is_its_last_ends_cleanly(tmp_path):
     [
         pytest.param(
             "bwrap",
-            marks=pytest.mark.skipif(agent_sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"),
+            marks=pytest.mark.skipif(
+                agent_sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"
+            ),
         ),
         "none",
     ],

@@ -39,7 +39,9 @@ _TIMINGS = {"seconds", "train_seconds", "score_seconds", "reward_seconds"}
 def arbo_run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     """`arbo run ARGS`. Where bwrap cannot sandbox agents, the run accepts an unsandboxed agent
     (--unsafe-agent), so these tests of the loop still run; the sandbox has tests of its own."""
-    unsandboxed = agent_sandbox.probe().isolation != "bwrap" and not {"--resume", "--agent-sandbox"} & set(args)
+    unsandboxed = agent_sandbox.probe().isolation != "bwrap" and not {"--resume", "--agent-sandbox"} & set(
+        args
+    )
     extra = ["--unsafe-agent"] if unsandboxed else []
     return subprocess.run(
         [*ARBO_RUN, *args, *extra], capture_output=True, text=True, timeout=timeout, cwd=ROOT
@@ -306,7 +308,9 @@ def test_resume_after_a_kill_mid_append_retrains_nothing(tmp_path: Path, git_age
     [
         pytest.param(
             "bwrap",
-            marks=pytest.mark.skipif(agent_sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"),
+            marks=pytest.mark.skipif(
+                agent_sandbox.probe().isolation != "bwrap", reason="no bwrap sandbox here"
+            ),
         ),
         "none",
     ],
