@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import stat
 import subprocess
-from pathlib import Path
 
 import pytest
 
@@ -184,7 +183,8 @@ def test_a_merge_that_conflicts_elsewhere_is_aborted_and_leaves_main_as_it_was(l
     assert caught.value.paths == ["iteration_001/reward1.py"]
     assert repo.head_sha() == head
     assert git(layout, "status", "--porcelain") == ""
-    assert not (Path(git(layout, "rev-parse", "--git-dir")) / "MERGE_HEAD").exists()
+    # (--git-dir may answer relative to the workspace: resolve it there, not in the test's cwd.)
+    assert not (layout.workspace / git(layout, "rev-parse", "--git-dir") / "MERGE_HEAD").exists()
 
 
 def test_a_merge_runs_only_from_main_and_only_once(layout, repo):

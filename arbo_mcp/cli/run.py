@@ -15,7 +15,7 @@ from arbo_mcp.cli.options import model_options
 from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
 from arbo_mcp.cli.summary import extract_command, incumbent_line, summary_table, tokens_line
 from arbo_mcp.host import agents
-from arbo_mcp.host.agents import sandbox
+from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
@@ -134,7 +134,7 @@ def _new_config(given: dict[str, Any], new: dict[str, Any], runs_dir: Path) -> R
     except (tasks.UnknownTaskError, KeyError) as exc:
         raise click.BadParameter(str(exc)) from None
     try:
-        isolation = sandbox.resolve(made.agent_sandbox)
+        isolation = agent_sandbox.resolve(made.agent_sandbox)
     except agents.SandboxError as exc:
         raise click.BadParameter(str(exc), param_hint="--agent-sandbox") from None
     config = RunConfig.of(
@@ -206,7 +206,7 @@ def _isolation_line(config: RunConfig) -> str:
         return (
             "agent sandbox: bwrap (each agent run sees the workspace, its HOME and the network; never host/)"
         )
-    why = sandbox.probe().reason or "--agent-sandbox none was given"
+    why = agent_sandbox.probe().reason or "--agent-sandbox none was given"
     risk = (
         "it has a shell and could read or forge the run's results (--unsafe-agent)"
         if shell_capable(config.agent)

@@ -31,9 +31,10 @@ from arbo_mcp.host.agents import (
     Launch,
     ServerSpec,
     agent_env,
+    agent_sandbox,
     build_launch,
     run_agent,
-    sandbox,
+    view_for,
 )
 from arbo_mcp.host.agents.kinds import kind_of, refusal_without_sandbox
 from arbo_mcp.host.errors import HostError
@@ -53,7 +54,7 @@ def check_sandbox(config: RunConfig) -> None:
     if refusal is not None:
         raise HostError(refusal)
     if config.isolation == "bwrap" and kind_of(config.agent).launcher is not None:
-        found = sandbox.probe()
+        found = agent_sandbox.probe()
         if found.isolation != "bwrap":
             raise HostError(
                 f"this run's agents run in the bwrap sandbox, which is not available now: {found.reason}"
@@ -199,17 +200,12 @@ class Proposer:
         }
 
     def _view(self, env: dict[str, str]) -> AgentView | None:
-        # What the agent sees in the sandbox: its workspace and its HOME; None when it runs unsandboxed.
+        # What the agent sees in the sandbox (agent_view.py): its workspace, a fresh HOME with its CLI's
+        # config, the paths its --agent-env variables name; None when it runs unsandboxed.
         if self.config.isolation != "bwrap":
             return None
-        home = env.get("HOME")
-        # A path the user hands the agent by a variable (a config home, a key file) is the agent's own.
-        own = [Path(env[v]) for v in self.config.agent_env if v in env and os.path.isabs(env[v])]
-        return AgentView(
-            run_root=self.layout.root,
-            workspace=self.layout.workspace,
-            home=Path(home) if home else None,
-            own=tuple(own),
+        return view_for(
+            self.config.agent, self.layout.root, self.layout.workspace, env, self.config.agent_env
         )
 
     def _log_file(self, n: int) -> Path:

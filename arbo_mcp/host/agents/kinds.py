@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Protocol
 
 from arbo_mcp.host.agents import clis
+from arbo_mcp.host.agents.agent_sandbox import INSTALL_HINT
 from arbo_mcp.host.agents.launch import Launch
 from arbo_mcp.host.agents.mcp_config import ServerSpec
 from arbo_mcp.host.agents.names import CLAUDE, CODEX, COMMAND_PREFIX, GEMINI, NONE, OPENAI, SCRIPTED
-from arbo_mcp.host.agents.sandbox import INSTALL_HINT
 from arbo_mcp.host.agents.usage import (
     UsageReader,
     baseline_usage,
