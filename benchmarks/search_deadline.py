@@ -8,10 +8,10 @@ rounds) plus --files candidate-sized Python files and one file of lines made to 
 
 Sides, in this process, interleaved:
 
-  inline   the search as it was: the stdlib `re` scan (arbo_mcp.server.scan.search) in the caller's
+  inline   the search as it was: the stdlib `re` scan (arbo_mcp.server.search_worker.search) in the caller's
            thread, on the event loop, no deadline.
   worker   the search as it is: SearchWorkers.search, the same scan in a reused child process
-           (python -I -S scan.py), killed at the deadline, awaited off the event loop.
+           (python -I -S search_worker.py), killed at the deadline, awaited off the event loop.
   spawn    a fresh child per search (the same design without reuse), for the start-up it saves.
   thread   the alternative not taken: the `regex` engine's per-match timeout in a worker thread
            (only if the `regex` package is installed). Its timeout counts the process's CPU time
@@ -45,7 +45,7 @@ from server_fixtures import GOOD_REWARD, build_run
 
 from arbo_mcp.server import build_server
 from arbo_mcp.server.scan import search as inline_search
-from arbo_mcp.server.searching import SearchWorkers
+from arbo_mcp.server.search_pool import SearchWorkers
 
 ORDINARY = {"literal": "compute_reward", "class": r"rew_\w+"}
 CATASTROPHIC = r"(a|a)+$"

@@ -10,7 +10,7 @@ from mcp import Client
 from server_fixtures import structured
 
 from arbo_mcp.server import build_server
-from arbo_mcp.server.retrieval import RECENCY_DECAY, TfidfIndex, rank_embed, rank_ga, tokens
+from arbo_mcp.server.retrieval_rank import RECENCY_DECAY, TfidfIndex, rank_embed, rank_ga, tokens
 from arbo_mcp.workspace import (
     CandidateRecord,
     Observation,

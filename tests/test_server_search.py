@@ -9,10 +9,10 @@ import anyio
 import pytest
 
 from arbo_mcp.server.guard import GuardError
-from arbo_mcp.server.searching import SearchWorkers
+from arbo_mcp.server.search_pool import SearchWorkers
 from tests.conftest import processes_with
 
-SCRIPT = "arbo_mcp/server/scan.py"
+SCRIPT = "arbo_mcp/server/search_worker.py"
 
 
 @pytest.fixture

@@ -16,7 +16,7 @@ from mcp.server.mcpserver.exceptions import ResourceError, ResourceNotFoundError
 from mcp.server.subscriptions import InMemorySubscriptionBus
 from mcp.shared.exceptions import MCPError
 
-from arbo_mcp.server import reads, retrieve, writes
+from arbo_mcp.server import reads, retrieval_tool, writes
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
@@ -100,7 +100,7 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
     )
     reads.register(server, variant)
     writes.register(server, variant)
-    retrieve.register(server, variant, retrieve.Retriever(history))
+    retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
     server.middleware.append(CallCheck(server))
     _register_resources(server, layout, history, variant)
     _register_prompt(server, layout, variant)

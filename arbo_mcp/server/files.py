@@ -6,7 +6,7 @@ same way as the guard's own refusals.
 
 Each one's cost is bounded whatever the workspace holds (an agent with a shell can put anything there):
 reads take files up to `MAX_READ_FILE_BYTES` in pieces, so a line of any length costs no more memory
-than a piece; a search runs in a worker process killed at its deadline (`searching.py`); git runs with a time limit and its output is read up to a cap. The server runs these off its event
+than a piece; a search runs in a worker process killed at its deadline (`search_pool.py`); git runs with a time limit and its output is read up to a cap. The server runs these off its event
 loop, so their cost falls on the caller alone.
 """
 

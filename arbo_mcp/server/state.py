@@ -23,7 +23,7 @@ from mcp.server.session import ServerSession
 from mcp.server.subscriptions import InMemorySubscriptionBus, ResourceUpdated
 
 from arbo_mcp.server.history import HistoryIndex
-from arbo_mcp.server.searching import SearchWorkers
+from arbo_mcp.server.search_pool import SearchWorkers
 from arbo_mcp.workspace import RunLayout, WorkspaceRepo
 from arbo_mcp.workspace.variants import Variant
 

@@ -5,7 +5,7 @@ on text the agent also wrote; no check of the pattern alone can tell. So the mat
 fresh interpreter with limits on memory and CPU, and the server waits for it with a wall-clock deadline
 and kills it past that: nothing the pattern does can hold the server, its event loop or another session.
 
-Run as a script (`python -I -S scan.py`), it serves jobs one after the other (see `main`), so a search
+Run as a script (`python -I -S search_worker.py`), it serves jobs one after the other (see `main`), so a search
 costs a round trip, not a start; the server starts a fresh one after a kill. It imports the standard
 library only, never the package.
 """

@@ -2,7 +2,7 @@
 
 A pattern is a program the agent writes, run by a backtracking engine over text the agent also wrote:
 no check of the pattern alone can bound its time (`(a|a)+$` passes any lexical check and runs for ever
-on a long line of `a`). So the scan runs in `scan.py`, a child interpreter with a memory limit; the
+on a long line of `a`). So the scan runs in `search_worker.py`, a child interpreter with a memory limit; the
 server waits for its answer off the event loop for at most `SEARCH_SECONDS`, and kills it past that.
 The CPU it was burning stops at once, and no session waits on another's search.
 
@@ -25,11 +25,11 @@ from anyio.abc import Process
 from anyio.streams.buffered import BufferedByteReceiveStream
 
 from arbo_mcp.server.guard import GuardError
-from arbo_mcp.server.scan import MAX_HIT_CHARS, MAX_HITS, Hit, Scan
+from arbo_mcp.server.search_worker import MAX_HIT_CHARS, MAX_HITS, Hit, Scan
 
 SEARCH_SECONDS = 3.0
 WORKERS = 2
-_SCRIPT = Path(__file__).with_name("scan.py")
+_SCRIPT = Path(__file__).with_name("search_worker.py")
 _MAX_LINE = 2 * MAX_HITS * (MAX_HIT_CHARS + 1024)  # the result line's most bytes, with room to spare
 
 
@@ -59,7 +59,7 @@ class SearchWorkers:
     async def search(
         self, root: Path, under: Path, pattern: re.Pattern[str], withheld: frozenset[str] = frozenset()
     ) -> Scan:
-        """Every line matching `pattern` below `under` (see `scan.search`; `withheld` names top-level
+        """Every line matching `pattern` below `under` (see `search_worker.search`; `withheld` names top-level
         entries it skips), or a refusal past the deadline."""
         job = {
             "root": str(root),

@@ -1,4 +1,4 @@
-"""`retrieve_history(query, k)`: the history tool of the retrieval variants, over `retrieval.py`.
+"""`retrieve_history(query, k)`: the history tool of the retrieval variants, over `retrieval_rank.py`.
 
 The corpus is every candidate of the observations mirror (the server reads it; the read tools refuse
 it in these variants); a document's text is the candidate's committed code and the `analysis.md` of
@@ -17,7 +17,7 @@ from pydantic import BaseModel, Field
 from arbo_mcp.server.history import HistoryIndex, Row
 from arbo_mcp.server.offer import tool_registrar
 from arbo_mcp.server.reads import READ_ONLY
-from arbo_mcp.server.retrieval import RECENCY_DECAY, TfidfIndex, rank_embed, rank_ga
+from arbo_mcp.server.retrieval_rank import RECENCY_DECAY, TfidfIndex, rank_embed, rank_ga
 from arbo_mcp.server.state import RunState, lifespan_state
 from arbo_mcp.workspace import (
     CandidateError,
