@@ -57,7 +57,7 @@ from arbo_mcp.workspace import (
     init_workspace,
     write_round,
 )
-from arbo_mcp.workspace.prompts import render_task_prompt, steering_prompt
+from arbo_mcp.workspace.prompts import steering_prompt
 
 TARGET_P95_MS, TARGET_RATIO = 20.0, 10.0
 MIN_SCORE, LIMIT, MAX_POINTS = 0.5, 20, 200
@@ -179,18 +179,7 @@ def generate(root: Path, rounds: int, candidates: int, seed: int = 0) -> tuple[R
     """A run directory with `rounds` observed rounds of `candidates` each, written by the real log;
     and the file of the middle round's first trained candidate (whose curves get_curves asks for)."""
     layout = RunLayout(root)
-    task = render_task_prompt(
-        task_id="reacher",
-        task_description="Move the fingertip onto the target.",
-        reward_contract="compute_reward(state, action) -> (reward, {term: value})",
-        acceptance_key="success_rate",
-        metric_kind="success rate",
-        metric_range=(0.0, 1.0),
-        aggregation="the mean success over evaluation episodes",
-        n_max=candidates,
-        max_samples=rounds * candidates,
-        max_attempts=rounds + 1,
-    )
+    task = "# Task: reacher\n\nMove the fingertip onto the target.\n"
     bootstrap = init_workspace(layout, ENV_PY, task)
     layout.host.mkdir(parents=True, exist_ok=True)
     log = ObservationLog(layout.observations)

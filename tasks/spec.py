@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from arbo_mcp.workspace.task_facts import ReferenceSpread, TaskFacts, TrainingFacts, WorldFact
+
 REWARD_CONTRACT = """\
 A candidate is one Python file that defines
 
@@ -115,6 +117,18 @@ class TaskSpec(Frozen):
     training: TrainingConfig
     profiles: dict[str, BudgetProfile]
     training_seed_note: str = "Training episodes are seeded from the run's seed (a small integer)."
+    episode_steps: int | None = Field(None, ge=1, description="Environment steps per episode, at most.")
+    step_seconds: float | None = Field(None, gt=0, description="Simulated seconds per environment step.")
+    world: tuple[WorldFact, ...] = Field(
+        (),
+        description="The world's numbers an agent needs (joint ranges, control step, lanes and phases, grid "
+        "size), measured from the environment's code: tasks/world_facts.py, recorded in tasks/measured.py.",
+    )
+    reference_spread: ReferenceSpread | None = Field(
+        None,
+        description="The reference reward's score range over training seeds, from the suite record "
+        "(benchmarks/results/suite.jsonl): how far seeds alone move a score.",
+    )
     thresholds: tuple[float, ...] = Field(
         (),
         description=(
@@ -125,12 +139,61 @@ class TaskSpec(Frozen):
         ),
     )
 
+    @property
+    def records_trajectories(self) -> bool:
+        """Whether the oracle records a few episodes of each scored policy: a task scored on checkpoints
+        has a policy to replay; one scored on its training episodes has none (oracle/evaluation.py)."""
+        return self.metric.scored_on == "checkpoints"
+
     def profile(self, name: str) -> BudgetProfile:
         try:
             return self.profiles[name]
         except KeyError:
             known = ", ".join(sorted(self.profiles))
             raise KeyError(f"task {self.id!r} has no profile {name!r}; known profiles: {known}") from None
+
+    def agent_facts(self, profile: str) -> TaskFacts:
+        """What the agent is told about this task trained on `profile`: TASK.md is rendered from it and the
+        server checks candidates against it. Every number is this spec's, the configuration the oracle trains."""
+        budget = self.profile(profile)
+        training = self.training
+        net_arch = training.policy_kwargs.get("net_arch")
+        return TaskFacts(
+            task_id=self.id,
+            title=self.title,
+            description=self.description,
+            reward_contract=self.reward_contract,
+            acceptance_key=self.metric.key,
+            metric_kind=self.metric.kind,
+            metric_range=self.metric.range,
+            higher_is_better=self.metric.higher_is_better,
+            aggregation=self.metric.aggregation,
+            state_fields=tuple(f.name for f in self.state),
+            episode_steps=self.episode_steps,
+            step_seconds=self.step_seconds,
+            training=TrainingFacts(
+                algorithm=training.algorithm,
+                policy=training.policy,
+                net_arch=str(list(net_arch)) if net_arch is not None else "SB3's default",
+                n_envs=training.n_envs,
+                # The learner and VecNormalize both take SB3's default when the spec sets none.
+                gamma=float(training.hyperparameters.get("gamma", 0.99)),
+                hyperparameters=dict(training.hyperparameters),
+                normalize_obs=training.normalize_obs,
+                normalize_reward=training.normalize_reward,
+                profile=profile,
+                timesteps=budget.timesteps,
+                episodes=budget.episodes,
+                checkpoints=budget.checkpoints,
+                eval_episodes=budget.eval_episodes,
+                scored_on=self.metric.scored_on,
+                seconds=budget.seconds,
+                source=training.source,
+            ),
+            world=self.world,
+            reference_spread=self.reference_spread,
+            records_trajectories=self.records_trajectories,
+        )
 
 
 HELD_OUT_SEED_BASE = 1_000_000

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from server_fixtures import Run, build_run
+from server_fixtures import Run, build_run, toy_facts
 
 from arbo_mcp.host.runconfig import RunConfig, write_run_toml
 from arbo_mcp.host.schedule import ScheduleConfig
-from arbo_mcp.workspace import ObservationLog, read_round, write_round
+from arbo_mcp.workspace import ObservationLog, read_round, write_round, write_task_facts
 from arbo_mcp.workspace.variants import Variant
 
 
@@ -36,8 +36,14 @@ def write_variant(run: Run, variant: Variant) -> None:
     write_round(run.layout, current.model_copy(update=update))
 
 
-def variant_run(root: Path, history: str = "full", schedule: str = "alternating") -> Run:
-    """The server tests' run (two observed rounds, round 3 proposing) under one variant."""
+def variant_run(
+    root: Path, history: str = "full", schedule: str = "alternating", trajectories: bool = True
+) -> Run:
+    """The server tests' run (two observed rounds, round 3 proposing) under one variant, on a task that
+    records trajectories or (`trajectories=False`, like traffic) not."""
     run = build_run(root)
     write_variant(run, Variant(history=history, schedule=schedule))
+    if not trajectories:
+        run.layout.task_facts.chmod(0o644)
+        write_task_facts(run.layout.task_facts, toy_facts(records_trajectories=False))
     return run

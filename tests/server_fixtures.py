@@ -19,11 +19,14 @@ from arbo_mcp.workspace import (
     RoundState,
     RunLayout,
     Series,
+    TaskFacts,
+    TrainingFacts,
     Trajectories,
     WorkspaceRepo,
     init_workspace,
     read_round,
     write_round,
+    write_task_facts,
 )
 from arbo_mcp.workspace.prompts import render_task_prompt, steering_prompt
 
@@ -46,7 +49,8 @@ def compute_reward(state, action):
 """
 
 CRASHING_REWARD = """def compute_reward(state, action):
-    return state["missing"], {}
+    name = "missing"  # computed, so the static check lets it through: it crashes at its first step
+    return state[name], {}
 """
 
 CURVE_POINTS = 500
@@ -99,19 +103,47 @@ class Run:
         log.mirror_to(self.layout.mirror)
 
 
-def task_md() -> str:
-    return render_task_prompt(
+def toy_facts(records_trajectories: bool = True) -> TaskFacts:
+    """The toy task's facts, as the host writes them for a real task (`TaskSpec.agent_facts`)."""
+    return TaskFacts(
         task_id="toy-reach",
-        task_description="Move the fingertip onto the target.",
+        title="A toy reaching task",
+        description="Move the fingertip onto the target.",
         reward_contract="compute_reward(state, action) -> (reward, {term: value})",
         acceptance_key="success_rate",
         metric_kind="success rate",
         metric_range=(0.0, 1.0),
+        higher_is_better=True,
         aggregation="the mean success over evaluation episodes",
-        n_max=3,
-        max_samples=20,
-        max_attempts=10,
+        state_fields=("fingertip_pos", "target_pos"),
+        episode_steps=50,
+        step_seconds=0.02,
+        training=TrainingFacts(
+            algorithm="PPO",
+            policy="MlpPolicy",
+            net_arch="SB3's default",
+            n_envs=1,
+            gamma=0.99,
+            hyperparameters={},
+            normalize_obs=True,
+            normalize_reward=True,
+            profile="quick",
+            timesteps=2048,
+            episodes=None,
+            checkpoints=2,
+            eval_episodes=10,
+            scored_on="checkpoints",
+            seconds=None,
+            source="SB3's defaults",
+        ),
+        world=(),
+        reference_spread=None,
+        records_trajectories=records_trajectories,
     )
+
+
+def task_md() -> str:
+    return render_task_prompt(toy_facts(), n_max=3, max_samples=20, max_attempts=10)
 
 
 def _series(n: int, scale: float) -> Series:
@@ -147,6 +179,7 @@ def build_run(root: Path) -> Run:
     round 2 without a commit; round 3 (exploit) is proposing with N_max = 3."""
     layout = RunLayout(root)
     bootstrap = init_workspace(layout, ENV_PY, task_md())
+    write_task_facts(layout.task_facts, toy_facts())
     with WorkspaceRepo(layout) as repo:
         repo.create_explore_branch("first")
         folder = layout.iteration_dir(1)
@@ -175,7 +208,7 @@ def build_run(root: Path) -> Run:
         error=CandidateError(
             kind="exception",
             message="KeyError: 'missing'",
-            traceback="Traceback (most recent call last):\n  File \"reward2.py\", line 2\nKeyError: 'missing'\n",
+            traceback="Traceback (most recent call last):\n  File \"reward2.py\", line 3\nKeyError: 'missing'\n",
         ),
         train_log="reward worker raised KeyError",
         code_sha="b" * 64,

@@ -101,6 +101,17 @@ async def test_each_variant_serves_exactly_its_tools_resources_and_prompt(tmp_pa
     assert mentioned <= SERVED[history] | {"reward_design"}, mentioned - SERVED[history]
 
 
+@pytest.mark.parametrize("schedule", ["alternating", "none"])
+@pytest.mark.parametrize("history", list(SERVED))
+async def test_a_task_that_records_no_trajectories_neither_offers_nor_mentions_get_trajectories(
+    tmp_path, history, schedule
+):
+    offer = await served(variant_run(tmp_path / "run", history, schedule, trajectories=False))
+    assert set(offer["tools"]) == SERVED[history] - {"get_trajectories"}
+    for text in (offer["prompt"], offer["instructions"], *(t.description for t in offer["tools"].values())):
+        assert "get_trajectories" not in text
+
+
 @pytest.mark.parametrize("history", list(SERVED))
 async def test_the_prompt_names_exactly_the_tools_the_variant_serves(tmp_path, history):
     offer = await served(variant_run(tmp_path / "run", history))

@@ -128,6 +128,84 @@ def test_the_tasks_apply_the_same_definition():
     assert tasks.contract.check_output is reward_contract.check_output
 
 
+FIELDS = ("lane_queue", "lane_wait", "lane_mask", "phase")
+KEYS_READ = "def compute_reward(state, action):\n    {body}\n    return 0.0, {{}}\n"
+
+# A constant key the task does not document is refused, with the closest fields.
+UNKNOWN_KEYS = [
+    pytest.param('q = state["lane_queu"]', "lane_queu", "did you mean 'lane_queue'?", id="subscript"),
+    pytest.param('q = state.get("lane_wiat", 0)', "lane_wiat", "did you mean 'lane_wait'", id="get"),
+    pytest.param(
+        'q = [state["lane_mask"], state["lan_mask"]]', "lan_mask", "'lane_mask'", id="second-read-of-two"
+    ),
+    pytest.param(
+        "def inner():\n        return state['phse']\n    q = inner()",
+        "phse",
+        "'phase'",
+        id="inside-a-closure",
+    ),
+    pytest.param('q = state["speed"]', "speed", "its fields are lane_mask, lane_queue", id="nothing-close"),
+]
+
+# What the check cannot judge without running the code passes: the oracle finds it at the first step.
+DYNAMIC_KEYS = [
+    pytest.param('name = "lane_queu"\n    q = state[name]', id="computed-key"),
+    pytest.param('q = state[f"lane_{0}"]', id="f-string"),
+    pytest.param('state = {"other": 1}\n    q = state["other"]', id="parameter-rebound"),
+    pytest.param('if "lane_speed" in state:\n        q = 1', id="membership-test"),
+    pytest.param('state["scratch"] = 1.0', id="a-write-is-no-read"),
+    pytest.param("q = helper(state)", id="handed-to-a-helper"),
+]
+
+
+@pytest.mark.parametrize(("body", "key", "words"), UNKNOWN_KEYS)
+def test_a_constant_state_key_the_task_does_not_document_is_refused_with_the_closest_fields(body, key, words):
+    source = KEYS_READ.format(body=body)
+    with pytest.raises(ContractViolation) as refused:
+        check_source(source, state_fields=FIELDS)
+    assert str(refused.value).startswith(f"state has no field {key!r}")
+    assert words in str(refused.value)
+    check_source(source)  # without the task's fields there is nothing to check against
+
+
+@pytest.mark.parametrize("body", DYNAMIC_KEYS)
+def test_a_key_the_code_does_not_spell_out_passes(body):
+    check_source(KEYS_READ.format(body=body), state_fields=FIELDS)
+
+
+def test_the_state_parameter_is_whatever_the_function_names_first():
+    source = 'def compute_reward(obs, action):\n    return obs["lane_queu"].sum(), {"q": state["x"]}\n'
+    with pytest.raises(ContractViolation, match="'lane_queu'"):
+        check_source(source, state_fields=FIELDS)
+
+
+def test_documented_keys_pass_and_a_refusal_over_the_guard_says_to_write_again():
+    good = KEYS_READ.format(body='q = state["lane_queue"] + state.get("lane_wait")')
+    check_source(good, state_fields=FIELDS)
+    files.check_candidate(good, FIELDS)
+    with pytest.raises(GuardError, match=r"did you mean 'lane_queue'\? .* Then write it again\.$"):
+        files.check_candidate(KEYS_READ.format(body='q = state["lane_queu"]'), FIELDS)
+
+
+def test_every_reference_and_sparse_reward_reads_only_its_tasks_documented_fields():
+    import tasks as registry
+
+    for task_id in registry.registered():
+        task = registry.make(task_id)
+        fields = [f.name for f in task.spec.state]
+        for path in (registry.reference_reward_file(task), registry.sparse_reward_file(task)):
+            if path is not None:
+                check_source(path.read_text(), filename=path.name, state_fields=fields)
+
+
+@pytest.mark.anyio
+async def test_write_candidate_refuses_a_misspelt_state_field_of_the_runs_task(client):
+    code = 'def compute_reward(state, action):\n    return -float(state["fingertip_pz"][0]), {}\n'
+    refused = error_text(await client.call_tool("write_candidate", {"index": 1, "code": code}))
+    assert "state has no field 'fingertip_pz'" in refused
+    assert "did you mean 'fingertip_pos'?" in refused
+
+
 @pytest.mark.anyio
 async def test_write_candidate_gives_every_file_the_same_verdict_over_a_real_mcp_client(client):
     for param in VALID:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from arbo_mcp.workspace import prompts
+from arbo_mcp.workspace import ReferenceSpread, TaskFacts, TrainingFacts, WorldFact, prompts
 from arbo_mcp.workspace.prompts import (
     Incumbent,
     render_instruction,
@@ -21,18 +21,45 @@ from arbo_mcp.workspace.prompts import (
 BOOTSTRAP = "0b5c1e9d7a41f2c3b4a5968778695a4b3c2d1e0f"
 INCUMBENT = Incumbent(file="iteration_004/reward3.py", score=0.4125, commit="9f8e7d6c5b4a")
 
-TASK = {
-    "task_id": "reacher-test",
-    "task_description": "Bring the fingertip of a two-link arm onto a target and hold it there.",
-    "reward_contract": "Define compute_reward(state, action) returning the total and its named terms.",
-    "acceptance_key": "success_rate",
-    "metric_kind": "success_rate",
-    "metric_range": (0.0, 1.0),
-    "aggregation": "share of held-out episodes that end within 5 cm of the target",
-    "n_max": 7,
-    "max_samples": 61,
-    "max_attempts": 23,
-}
+TRAINING = TrainingFacts(
+    algorithm="PPO",
+    policy="MlpPolicy",
+    net_arch="SB3's default",
+    n_envs=1,
+    gamma=0.9,
+    hyperparameters={"n_steps": 512, "gamma": 0.9, "learning_rate": 0.000104019},
+    normalize_obs=True,
+    normalize_reward=True,
+    profile="standard",
+    timesteps=300_000,
+    episodes=None,
+    checkpoints=12,
+    eval_episodes=100,
+    scored_on="checkpoints",
+    seconds=354.0,
+    source="rl-baselines3-zoo hyperparams/ppo.yml, Reacher",
+)
+FACTS = TaskFacts(
+    task_id="reacher-test",
+    title="Reacher for the prompt tests",
+    description="Bring the fingertip of a two-link arm onto a target and hold it there.",
+    reward_contract="Define compute_reward(state, action) returning the total and its named terms.",
+    acceptance_key="success_rate",
+    metric_kind="success_rate",
+    metric_range=(0.0, 1.0),
+    higher_is_better=True,
+    aggregation="share of held-out episodes that end within 5 cm of the target",
+    state_fields=("fingertip_pos", "target_pos"),
+    episode_steps=50,
+    step_seconds=0.02,
+    training=TRAINING,
+    world=(WorldFact(name="control step", value="0.02 s (50 Hz)"),),
+    reference_spread=ReferenceSpread(
+        low=0.86, high=0.98, mean=0.91, seeds=(0, 1, 2), profile="standard", measured="2026-12-17"
+    ),
+    records_trajectories=True,
+)
+TASK = {"facts": FACTS, "n_max": 7, "max_samples": 61, "max_attempts": 23}
 
 ROUND = {
     "round_number": 12,
@@ -97,7 +124,7 @@ def has_placeholder(text: str) -> bool:
 
 def test_the_task_prompt_fills_every_task_slot():
     text = render_task_prompt(**TASK)
-    for value in ("reacher-test", TASK["task_description"], TASK["reward_contract"], TASK["aggregation"]):
+    for value in ("reacher-test", FACTS.description, FACTS.reward_contract, FACTS.aggregation):
         assert value in text
     assert "`success_rate`" in text
     assert "[0, 1]" in text
@@ -108,8 +135,59 @@ def test_the_task_prompt_fills_every_task_slot():
     assert not has_placeholder(text)
 
 
+def test_the_task_prompt_says_how_a_reward_is_trained_from_the_facts():
+    text = render_task_prompt(**TASK)
+    training = text[text.index("## How your reward is trained") : text.index("## The world in numbers")]
+    for words in (
+        "stable-baselines3 PPO",
+        "gamma = 0.9",
+        "1/(1 - gamma) = 10 steps ahead",
+        "300,000 environment steps",
+        "standard profile",
+        "at most 50 steps of 0.02 s (1 s of simulated time)",
+        "divided by a running estimate of the standard deviation",
+        "observations are normalised",
+        "12 checkpoints, evenly spaced",
+        "100 held-out episodes",
+        "learning_rate 0.000104019, n_steps 512",
+        "rl-baselines3-zoo hyperparams/ppo.yml, Reacher",
+    ):
+        assert words in training, words
+    assert "- control step: 0.02 s (50 Hz)" in text
+
+
+def test_the_noise_is_the_spread_over_seeds_never_the_references_score():
+    text = render_task_prompt(**TASK)
+    assert "within a range 0.12 wide (measured 2026-12-17" in text
+    assert "seeds 0, 1, 2" in text
+    for score in ("0.86", "0.98", "0.91"):
+        assert score not in text
+    quick = FACTS.model_copy(update={"training": TRAINING.model_copy(update={"profile": "quick"})})
+    assert "This run trains on the quick profile" in render_task_prompt(**{**TASK, "facts": quick})
+    unmeasured = FACTS.model_copy(update={"reference_spread": None, "world": ()})
+    text = render_task_prompt(**{**TASK, "facts": unmeasured})
+    assert "Noise:" not in text
+    assert "records no measured numbers" in text
+
+
+def test_a_task_scored_on_its_training_episodes_says_so_and_a_raw_reward_says_its_scale_matters():
+    training = TRAINING.model_copy(
+        update={
+            "algorithm": "DQN",
+            "scored_on": "training_episodes",
+            "normalize_reward": False,
+            "gamma": 0.99,
+        }
+    )
+    text = render_task_prompt(**{**TASK, "facts": FACTS.model_copy(update={"training": training})})
+    assert "its best training episode's" in text
+    assert "held-out episodes with the deterministic policy" not in text
+    assert "exactly as you return it, so its scale matters" in text
+
+
 def test_a_lower_is_better_metric_says_so():
-    text = render_task_prompt(**{**TASK, "metric_range": (-500.0, 0.0)}, higher_is_better=False)
+    facts = FACTS.model_copy(update={"metric_range": (-500.0, 0.0), "higher_is_better": False})
+    text = render_task_prompt(**{**TASK, "facts": facts})
     assert "lower is better" in text
     assert "[-500, 0]" in text
 
@@ -222,8 +300,8 @@ def test_the_round_prompt_fills_every_slot():
     text = round_prompt("explore")
     expected = [
         "reacher-test",
-        TASK["task_description"],
-        TASK["reward_contract"],
+        FACTS.description,
+        FACTS.reward_contract,
         "success_rate",
         "[0, 1]",
         "higher is better",
@@ -244,7 +322,7 @@ def test_the_round_prompt_fills_every_slot():
 
 def test_braces_in_the_task_texts_pass_through_unchanged():
     contract = "Return (total, terms) where terms is a dict such as {'distance': -0.1}."
-    text = render_task_prompt(**{**TASK, "reward_contract": contract})
+    text = render_task_prompt(**{**TASK, "facts": FACTS.model_copy(update={"reward_contract": contract})})
     assert contract in text
 
 
@@ -268,13 +346,14 @@ def imports_of(module) -> set[str]:
     return imported
 
 
-def test_the_prompts_module_imports_only_the_standard_library():
-    from arbo_mcp.workspace import variants
+def test_the_prompts_modules_import_only_the_standard_library_pydantic_and_each_other():
+    from arbo_mcp.workspace import _atomic, task_facts, task_prompt, variants
 
     allowed = set(sys.stdlib_module_names) | {"__future__", "pydantic"}
-    ours = {"arbo_mcp.workspace.variants"}
-    imported = imports_of(prompts)
-    assert {m.split(".")[0] for m in imported - ours} <= allowed, imported - ours
+    ours = {f"arbo_mcp.workspace.{m}" for m in ("variants", "task_prompt", "task_facts", "_atomic")}
+    for module in (prompts, task_prompt, task_facts, _atomic):
+        imported = imports_of(module)
+        assert {m.split(".")[0] for m in imported - ours} <= allowed, (module.__name__, imported - ours)
     assert {m.split(".")[0] for m in imports_of(variants)} <= allowed
 
 

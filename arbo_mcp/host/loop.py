@@ -73,6 +73,7 @@ from arbo_mcp.workspace import (
     init_workspace,
     line_hash,
     write_round,
+    write_task_facts,
 )
 from arbo_mcp.workspace.prompts import render_published_round, render_task_prompt, steering_prompt
 from tasks.rollout import view_of
@@ -111,22 +112,16 @@ def create_run(runs_dir: Path, config: RunConfig) -> RunLayout:
     os.chmod(layout.host, 0o700)
     create_key(layout.key)
     write_run_toml(layout.run_toml, config)
-    spec = task.spec
+    facts = task.spec.agent_facts(config.profile)
     task_md = render_task_prompt(
-        task_id=spec.id,
-        task_description=spec.description,
-        reward_contract=spec.reward_contract,
-        acceptance_key=spec.metric.key,
-        metric_kind=spec.metric.kind,
-        metric_range=spec.metric.range,
-        aggregation=spec.metric.aggregation,
+        facts,
         n_max=config.n_max,
         max_samples=config.budget,
         max_attempts=config.max_attempts,
-        higher_is_better=spec.metric.higher_is_better,
         variant=config.variant,
     )
     init_workspace(layout, tasks.env_file(task).read_text(), task_md)
+    write_task_facts(layout.task_facts, facts)
     if config.variant.mirror:
         ObservationLog(layout.observations).mirror_to(layout.mirror)
     return layout
@@ -145,7 +140,7 @@ class Host:
         self.layout = RunLayout(Path(root).resolve())
         self.executor = executor or ExecutorOptions()
         self.config = read_run_toml(self.layout.run_toml)
-        self.variant = self.config.variant
+        self.variant = self.config.variant.for_task(self.task.spec.records_trajectories)
         self.task = tasks.make(self.config.task)
         self.progress = progress or LoopProgress()
         refusal = refusal_without_sandbox(self.config)

@@ -20,7 +20,7 @@ from arbo_mcp.server import reads, retrieval_tool, writes
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
-from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round
+from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round, read_task_facts
 from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_published_round
 from arbo_mcp.workspace.variants import Variant, read_variant
 
@@ -80,8 +80,11 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
     if not isinstance(settings, ServerSettings):
         root = Path(settings)
         settings = ServerSettings(run=root, variant=read_variant(RunLayout(root).run_toml) or Variant())
-    variant = settings.variant
     layout = RunLayout(settings.run)
+    # The task's facts shape the surface (the tools a task can answer, the state fields candidates may
+    # read); without the file (a run made before it existed) the server checks less and offers all.
+    facts = read_task_facts(layout.task_facts)
+    variant = settings.variant if facts is None else settings.variant.for_task(facts.records_trajectories)
     bus = InMemorySubscriptionBus()
     history = HistoryIndex(layout.mirror)
 
@@ -99,7 +102,7 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
         log_level="WARNING",
     )
     reads.register(server, variant)
-    writes.register(server, variant)
+    writes.register(server, variant, facts.state_fields if facts is not None else None)
     retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
     server.middleware.append(CallCheck(server))
     _register_resources(server, layout, history, variant)

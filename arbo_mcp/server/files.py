@@ -19,7 +19,7 @@ import signal
 import subprocess
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -113,13 +113,14 @@ def _pieces(f) -> Iterator[tuple[str, bool]]:
         piece = following
 
 
-def check_candidate(code: str) -> None:
-    """Refuse code that breaks the reward contract (`arbo_mcp.workspace.reward_contract`).
+def check_candidate(code: str, state_fields: Collection[str] | None = None) -> None:
+    """Refuse code that breaks the reward contract (`arbo_mcp.workspace.reward_contract`), reading a
+    state field outside `state_fields` included where the task's fields are known.
 
     Only `ast` looks at it; nothing is imported or run.
     """
     try:
-        check_source(code, filename="candidate.py")
+        check_source(code, filename="candidate.py", state_fields=state_fields)
     except SyntaxError as error:
         where = f"line {error.lineno}: " if error.lineno else ""
         raise GuardError(

@@ -7,7 +7,7 @@ Nothing here trains, evaluates or writes observations. Writes happen only while 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Annotated, TypeVar
 
 import anyio
@@ -70,8 +70,9 @@ async def in_repo(state: RunState, work: Callable[[WorkspaceRepo], T]) -> T:
         return await anyio.to_thread.run_sync(run)
 
 
-def register(server: MCPServer, variant: Variant) -> None:
-    """Add the write tools `variant` serves to `server`."""
+def register(server: MCPServer, variant: Variant, state_fields: Collection[str] | None = None) -> None:
+    """Add the write tools `variant` serves to `server`; candidates are checked against the task's
+    `state_fields` where they are known (the task's facts file)."""
     tool = tool_registrar(server, variant)
     disciplined = variant.branch_discipline
 
@@ -149,16 +150,17 @@ def register(server: MCPServer, variant: Variant) -> None:
         ],
     ) -> WriteResult:
         """Write this round's candidate reward<index>.py (replacing an earlier version). It is checked
-        at once, without running it: valid Python, and a top-level `def compute_reward` that accepts the
-        oracle's call compute_reward(state, action) (any extra parameter needs a default). A refused file
-        costs no sample: fix it and write it again."""
+        at once, without running it: valid Python, a top-level `def compute_reward` that accepts the
+        oracle's call compute_reward(state, action) (any extra parameter needs a default), and no constant
+        key of `state` that env.py does not document. A refused file costs no sample: fix it and write it
+        again."""
         state = lifespan_state(ctx)
         async with state.write_lock:
             round_state = proposing_round(state)
             with refusals():
                 name = guard.candidate_filename(index, round_state.n_max)
                 text = guard.check_code_size(code)
-                files.check_candidate(text)
+                files.check_candidate(text, state_fields)
                 relative = f"{round_state.candidate_dir}/{name}"
                 target = guard.resolve_write_path(state.workspace, round_state.candidate_dir, relative)
                 replaced = files.write_file(target, text)

@@ -46,6 +46,14 @@ from arbo_mcp.workspace.records import (
     TokenUsage,
     Trajectories,
 )
+from arbo_mcp.workspace.task_facts import (
+    ReferenceSpread,
+    TaskFacts,
+    TrainingFacts,
+    WorldFact,
+    read_task_facts,
+    write_task_facts,
+)
 from arbo_mcp.workspace.variants import HISTORIES, SCHEDULES, History, Schedule, Variant, VariantError
 
 __all__ = [
@@ -76,24 +84,30 @@ __all__ = [
     "ObservationLog",
     "ObservationLogError",
     "Raw",
+    "ReferenceSpread",
     "RoundFileError",
     "RoundState",
     "RoundStateName",
     "RunLayout",
     "Schedule",
     "Series",
+    "TaskFacts",
     "TokenUsage",
+    "TrainingFacts",
     "Trajectories",
     "Variant",
     "VariantError",
     "WorkspaceError",
     "WorkspaceExistsError",
     "WorkspaceRepo",
+    "WorldFact",
     "explore_branch",
     "init_workspace",
     "line_hash",
     "read_observations",
     "read_round",
+    "read_task_facts",
     "validate_branch",
     "write_round",
+    "write_task_facts",
 ]

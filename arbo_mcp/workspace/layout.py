@@ -59,6 +59,11 @@ class RunLayout:
         return self.arbo_dir / "round.json"
 
     @property
+    def task_facts(self) -> Path:
+        """What the host tells the server about the task (`task_facts.TaskFacts`), written at creation."""
+        return self.arbo_dir / "task.json"
+
+    @property
     def host(self) -> Path:
         return self.root / "host"
 

@@ -10,7 +10,7 @@ Public surface:
 - `INSTRUCTION_NAME`, `INSTRUCTION_DESCRIPTION`: the name and one-line summary of the instruction.
 - `IncumbentView`: what the prompts need to know about the incumbent (`file`, `score`, `commit`);
   `Incumbent` is a ready-made frozen implementation.
-- `render_task_prompt(...)`: the task prompt (the contents of `TASK.md`).
+- `render_task_prompt(facts, ...)`: the task prompt (the contents of `TASK.md`), from `task_prompt.py`.
 - `steering_prompt(mode, bootstrap_sha=...)`: the explore or exploit guidance of one round.
 - `render_instruction(...)`: the agent's manual for one round, with the round's state filled in.
 - `render_round_prompt(...)`: instruction, task prompt and steering prompt joined: the whole input of a
@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Literal, Protocol
 
+from arbo_mcp.workspace.task_prompt import render_task_prompt
 from arbo_mcp.workspace.variants import Variant
 
 __all__ = [
@@ -81,42 +82,6 @@ class Incumbent:
     commit: str
     """The commit that holds it."""
 
-
-_TASK_PROMPT = """\
-# Task: {task_id}
-
-{task_description}
-
-## Reward contract
-
-{reward_contract}
-
-## Candidates and budget
-
-Each round you write N candidate rewards, N between 1 and {n_max}, as reward1.py .. rewardN.py in that \
-round's candidate folder; files beyond {n_max}, or beyond the samples left, are dropped. The host trains \
-all N in parallel, each with the same fixed RL configuration and training budget, and every file costs \
-one sample, whether it trains well, crashes or repeats an earlier candidate. The search may spend \
-{max_samples} samples in at most {max_attempts} attempts (one attempt per round); {budget_where} says \
-how many of each are used. Only the current round's folder is trained; earlier `iteration_*` folders \
-are history.
-
-`env.py` at the workspace root is the complete task, and it is read-only.
-
-## Acceptance metric
-
-The search is steered by `{acceptance_key}`, this task's acceptance metric ({metric_kind}; range \
-{metric_range}; {direction}). A candidate's score is the {aggregation}, taken at the best checkpoint its \
-training reached. A round is accepted only if its best candidate's score beats the incumbent's, and \
-nothing else counts. The description above states the goal; read the documentation at the top of \
-env.py and the code that computes `{acceptance_key}` for its exact formula. Write a training reward that \
-teaches the policy to reach that goal: do not reimplement or imitate the evaluator.
-
-In {metrics_where}, `{acceptance_key}_*` summarise the acceptance metric over training; \
-`gpt_reward_*` summarise your reward as the policy actually received it, whose size or growth alone is \
-not progress; `rew_<term>_*` summarise each of your named terms and show which ones are dead, \
-saturated, exploding or drowning out the rest. Judge candidates by trends, not by absolute values.
-"""
 
 _INSTRUCTION = """\
 # Reward design: round {round_number}
@@ -342,47 +307,6 @@ search_mode: exploit
 """
 
 
-def render_task_prompt(
-    *,
-    task_id: str,
-    task_description: str,
-    reward_contract: str,
-    acceptance_key: str,
-    metric_kind: str,
-    metric_range: tuple[float, float],
-    aggregation: str,
-    n_max: int,
-    max_samples: int,
-    max_attempts: int,
-    higher_is_better: bool = True,
-    variant: Variant = _FULL,
-) -> str:
-    """The task prompt: what `TASK.md` holds, fixed for the whole run."""
-    _require_positive(n_max=n_max, max_samples=max_samples, max_attempts=max_attempts)
-    low, high = metric_range
-    if variant.history_tools:
-        budget_where, metrics_where = "every line of the observation log", "the observation log"
-    elif variant.retriever is not None:
-        budget_where, metrics_where = "the round (`get_round`)", "every observation"
-    else:
-        budget_where, metrics_where = "the round (`get_round`)", "the last round's observation line"
-    return _TASK_PROMPT.format(
-        task_id=task_id,
-        task_description=task_description.strip(),
-        reward_contract=reward_contract.strip(),
-        acceptance_key=acceptance_key,
-        metric_kind=metric_kind,
-        metric_range=f"[{low:g}, {high:g}]",
-        direction="higher is better" if higher_is_better else "lower is better",
-        aggregation=_without_article(aggregation.strip().rstrip(".")),
-        n_max=n_max,
-        max_samples=max_samples,
-        max_attempts=max_attempts,
-        budget_where=budget_where,
-        metrics_where=metrics_where,
-    )
-
-
 def steering_prompt(mode: Mode, *, bootstrap_sha: str) -> str:
     """The steering prompt of a round in `mode`: the branch protocol and what this mode asks for."""
     if mode == "explore":
@@ -585,7 +509,3 @@ def _require_positive(**values: int) -> None:
     for name, value in values.items():
         if value < 1:
             raise ValueError(f"{name} must be at least 1, got {value}")
-
-
-def _without_article(phrase: str) -> str:
-    return phrase[4:] if phrase.lower().startswith("the ") else phrase

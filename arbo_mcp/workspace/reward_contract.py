@@ -9,6 +9,13 @@ keyword-only one do not. An `async def` does not either: its call returns a coro
 A `lambda` or any other object bound to the name is refused too, because only a `def` can be checked
 before anything runs, and a file refused before training costs no sample.
 
+Given the task's documented state fields, the check also reads every constant key the function takes
+from its `state` parameter, `state["k"]` and `state.get("k", ...)`, and refuses one the task does not
+document, naming the closest fields: such a file would crash at its first step (or, with `get`, quietly
+read its default for ever). Only what the code says outright is judged: a key computed at run time, a
+parameter rebound to something else, or `state` handed to a helper passes, as does a membership test
+(`"k" in state`), which is how a reward asks for an optional field.
+
 The MCP server's `write_candidate`, the oracle (before it starts a learner) and `tasks.check_task`
 apply `check_source`; the reward worker, which may import nothing of ours, repeats `check_output`'s
 rules in its own copy and checks at load time that the call binds. Standard library only: the
@@ -18,9 +25,11 @@ agent-facing server imports this module.
 from __future__ import annotations
 
 import ast
+import difflib
 import math
 import numbers
 import re
+from collections.abc import Collection
 
 __all__ = [
     "MAX_TERMS",
@@ -43,8 +52,9 @@ class ContractViolation(ValueError):
     """A reward file or its return value breaks the reward contract; the message says how to fix it."""
 
 
-def check_source(code: str, filename: str = "reward.py") -> None:
-    """Raise SyntaxError or ContractViolation unless `code` defines a valid compute_reward.
+def check_source(code: str, filename: str = "reward.py", state_fields: Collection[str] | None = None) -> None:
+    """Raise SyntaxError or ContractViolation unless `code` defines a valid compute_reward, which reads
+    no constant key outside `state_fields` from its state (when they are given).
 
     Only `ast` reads the code: nothing is imported or run. Source the parser cannot take at all (null
     bytes, nesting deeper than its stack) is a SyntaxError too.
@@ -99,6 +109,72 @@ def check_source(code: str, filename: str = "reward.py") -> None:
             f"{REWARD_FUNCTION} is called as {REWARD_FUNCTION}(state, action), which passes no keyword; "
             f"{where} requires the keyword-only {', '.join(keyword_only)}: give them defaults or drop them."
         )
+    if state_fields is not None and positional:
+        _check_state_keys(function, positional[0], frozenset(state_fields))
+
+
+def _check_state_keys(function: ast.FunctionDef, state: str, fields: frozenset[str]) -> None:
+    """Refuse the first constant key read from the parameter `state` that is not a documented field."""
+    body = [node for statement in function.body for node in ast.walk(statement)]
+    if any(_rebinds(node, state) for node in body):
+        return  # `state` is rebound somewhere: what it holds at a read is not known without running it
+    for node in body:
+        key = _constant_key(node, state)
+        if key is not None and key not in fields:
+            close = difflib.get_close_matches(key, sorted(fields), n=3, cutoff=0.6)
+            hint = (
+                f"did you mean {' or '.join(repr(c) for c in close)}?"
+                if close
+                else f"its fields are {_listed(sorted(fields))}."
+            )
+            raise ContractViolation(
+                f"state has no field {key[:60]!r} (line {node.lineno}); {hint} The fields are the ones "
+                "env.py documents: fix the key."
+            )
+
+
+def _listed(names: list[str], most: int = 40) -> str:
+    shown = ", ".join(names[:most])
+    return shown if len(names) <= most else f"{shown} and {len(names) - most} more"
+
+
+def _constant_key(node: ast.AST, state: str) -> str | None:
+    """The key of `state["k"]` (a read) or `state.get("k", ...)`, if `node` is one with a constant key."""
+    if (
+        isinstance(node, ast.Subscript)
+        and isinstance(node.ctx, ast.Load)
+        and isinstance(node.value, ast.Name)
+        and node.value.id == state
+    ):
+        key = node.slice
+    elif (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "get"
+        and isinstance(node.func.value, ast.Name)
+        and node.func.value.id == state
+        and node.args
+    ):
+        key = node.args[0]
+    else:
+        return None
+    return key.value if isinstance(key, ast.Constant) and isinstance(key.value, str) else None
+
+
+def _rebinds(node: ast.AST, name: str) -> bool:
+    """True where `node` binds `name` again: an assignment, a loop or `with` target, a nested function's
+    parameter, a walrus, an `except ... as`, an import or a `global`/`nonlocal`."""
+    if isinstance(node, ast.Name) and node.id == name and isinstance(node.ctx, ast.Store | ast.Del):
+        return True
+    if isinstance(node, ast.arg) and node.arg == name:
+        return True
+    if isinstance(node, ast.ExceptHandler) and node.name == name:
+        return True
+    if isinstance(node, ast.Global | ast.Nonlocal) and name in node.names:
+        return True
+    if isinstance(node, ast.Import | ast.ImportFrom):
+        return any((a.asname or a.name.split(".")[0]) == name for a in node.names)
+    return isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef) and node.name == name
 
 
 def _binds_name(node: ast.stmt) -> bool:

@@ -5,13 +5,17 @@ launches from them, and passes them to the MCP server on its command line. Every
 with a switch asks a `Variant` what to do, so the rules live here once (docs/ablations.md says what
 an agent sees under each).
 
+One fact of the task changes the surface too: a task that records no trajectories (one scored on its
+training episodes, such as traffic) is not offered `get_trajectories`. `Variant.for_task` folds it in;
+the host takes it from the task spec, the server from the task's facts file (`.arbo/task.json`).
+
 Standard library only: the prompts module and the agent-facing server import it.
 """
 
 from __future__ import annotations
 
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal, get_args
 
@@ -79,12 +83,20 @@ class Variant:
 
     history: History = "full"
     schedule: Schedule = "alternating"
+    trajectories: bool = field(default=True, compare=False)
+    """The task records trajectories of its scored policies, so `get_trajectories` is served: a fact of
+    the task (`Variant.for_task`), not a switch of `arbo run`, so two variants that differ only in it
+    are equal."""
 
     def __post_init__(self) -> None:
         if self.history not in HISTORIES:
             raise VariantError(f"history {self.history!r}: choose one of {', '.join(HISTORIES)}")
         if self.schedule not in SCHEDULES:
             raise VariantError(f"schedule {self.schedule!r}: choose one of {', '.join(SCHEDULES)}")
+
+    def for_task(self, records_trajectories: bool) -> Variant:
+        """This variant on a task that does (or does not) record trajectories."""
+        return Variant(self.history, self.schedule, trajectories=records_trajectories)
 
     @property
     def belief(self) -> bool:
@@ -136,7 +148,7 @@ class Variant:
         """The names of the tools the MCP server serves under this variant: the contract with agents."""
         names = set(_ALWAYS)
         if self.history_tools:
-            names |= HISTORY_TOOLS
+            names |= HISTORY_TOOLS if self.trajectories else HISTORY_TOOLS - {"get_trajectories"}
         if self.belief:
             names.add("write_analysis")
         if self.retriever is not None:

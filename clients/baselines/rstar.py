@@ -16,7 +16,9 @@ When the samples left cannot hold the whole batch, it is cut in that order.
 
 Decisions (the paper leaves them open): a reply that is not in the module form gets one repair call with
 the parser's message, then is dropped; critics that do not parse are dropped without a repair; the
-alignment runs only where get_trajectories serves the trajectories of at least two individuals.
+alignment runs only where get_trajectories serves the trajectories of at least two individuals. A task
+that records none (traffic: the server does not offer the tool there) runs the rest of the method, and
+every round's notes say the alignment was skipped.
 """
 
 from __future__ import annotations
@@ -88,7 +90,6 @@ def crossover_child(
 
 class RStar(Method):
     name = "rstar"
-    needs = frozenset({"get_trajectories"})
     settings: RStarSettings
 
     def load(self, memory: dict[str, Any]) -> None:

@@ -159,7 +159,8 @@ class RunSession:
         return (await self.call("get_candidate", file=file))["code"]
 
     async def trajectories(self, file: str, episodes: int = 20) -> dict[str, Any] | None:
-        """The candidate's recorded episodes at full resolution, or None if it has none."""
+        """The candidate's recorded episodes at full resolution, or None if it has none (or the task
+        records none, and the server offers no get_trajectories)."""
         try:
             return await self.call("get_trajectories", file=file, episodes=episodes, max_steps=MAX_POINTS)
         except ServerRefusal:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tasks.base import Policy
 from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 A robotic hand with five fingers and 24 joints, mounted on an arm that can move and turn it, faces a
@@ -26,6 +27,7 @@ class AdroitDoorTask:
         self._env = env
         self.spec = TaskSpec(
             id="adroit_door",
+            **recorded("adroit_door"),
             title="Adroit hand door opening (gymnasium-robotics AdroitHandDoor-v1, reward removed)",
             description=DESCRIPTION,
             state=env.STATE_FIELDS,

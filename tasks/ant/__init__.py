@@ -12,6 +12,7 @@ import numpy as np
 from tasks.base import Policy
 from tasks.rollout import Marker
 from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.world_facts import recorded
 
 _DESCRIPTION = """\
 A four-legged robot (MuJoCo's Ant: a ball-shaped torso with four two-jointed legs) stands on {ground}.
@@ -70,6 +71,7 @@ class _AntTask:
         low, high = env.METRIC_RANGE
         self.spec = TaskSpec(
             id=f"ant_{self.terrain}",
+            **recorded(f"ant_{self.terrain}"),
             title=f"MuJoCo Ant velocity tracking on {self.terrain} ground (reward removed)",
             description=_DESCRIPTION.format(ground=_GROUNDS[self.terrain]),
             state=env.STATE_FIELDS,

@@ -13,6 +13,7 @@ import numpy as np
 from tasks.base import Policy
 from tasks.grid_case14 import env
 from tasks.spec import HELD_OUT_SEED_BASE, BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 Operate a small power transmission grid (the IEEE 14-bus case of Grid2Op's L2RPN sandbox: 14
@@ -57,6 +58,7 @@ class GridCase14Task:
     def __init__(self) -> None:
         self.spec = TaskSpec(
             id="grid_case14",
+            **recorded("grid_case14"),
             title="Power grid, L2RPN Case14 sandbox (Grid2Op)",
             description=DESCRIPTION,
             state=env.STATE_FIELDS,

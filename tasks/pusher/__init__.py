@@ -7,6 +7,7 @@ from pathlib import Path
 
 from tasks.base import Policy
 from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 A seven-joint arm stands beside a table on which a small cylinder rests. Each episode the cylinder
@@ -26,6 +27,7 @@ class PusherTask:
         self._env = env
         self.spec = TaskSpec(
             id="pusher",
+            **recorded("pusher"),
             title="MuJoCo Pusher (reward removed)",
             description=DESCRIPTION,
             state=env.STATE_FIELDS,

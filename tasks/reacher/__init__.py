@@ -8,6 +8,7 @@ from pathlib import Path
 from tasks.base import Policy
 from tasks.rollout import Marker
 from tasks.spec import BudgetProfile, TaskSpec, TrainingConfig, success_rate_metric
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 A two-link arm lies flat on a table, its shoulder fixed at the origin. Each episode a target appears at
@@ -39,6 +40,7 @@ class ReacherTask:
         self._env = env
         self.spec = TaskSpec(
             id="reacher",
+            **recorded("reacher"),
             title="MuJoCo Reacher (reward removed)",
             description=DESCRIPTION,
             state=env.STATE_FIELDS,

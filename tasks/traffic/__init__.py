@@ -16,6 +16,7 @@ from tasks.spec import REWARD_CONTRACT, BudgetProfile, MetricSpec, TaskSpec, Tra
 from tasks.state import EPISODE_KEY
 from tasks.traffic import env
 from tasks.traffic.networks import RESCO, TINY, Network
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 A road network runs its recorded or synthetic traffic demand (one hour on the RESCO networks) under
@@ -107,6 +108,7 @@ class TrafficTask:
 
         self.spec = TaskSpec(
             id=f"traffic-{network.name}",
+            **recorded(f"traffic-{network.name}"),
             title=f"Traffic signals, RESCO {network.name} (SUMO)"
             if network is not TINY
             else "Traffic signals, tiny grid (SUMO)",

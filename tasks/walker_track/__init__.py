@@ -10,6 +10,7 @@ import numpy as np
 from tasks.base import Policy
 from tasks.rollout import Marker
 from tasks.spec import WIDE_PPO, WIDE_PPO_ENVS, BudgetProfile, MetricSpec, TaskSpec, TrainingConfig
+from tasks.world_facts import recorded
 
 DESCRIPTION = """\
 A two-legged robot walks in a vertical plane (MuJoCo's Walker2d: a torso on two legs of thigh, shin and
@@ -37,6 +38,7 @@ class WalkerTrackTask:
         }
         self.spec = TaskSpec(
             id="walker_track",
+            **recorded("walker_track"),
             title="MuJoCo Walker2d speed tracking (reward removed)",
             description=DESCRIPTION,
             state=env.STATE_FIELDS,
