@@ -30,6 +30,7 @@ FULL_TOOLS = {
     "get_trajectories",
     "read_file",
     "search_files",
+    "list_files",
     "get_lineage",
     "diff",
     "checkout",

@@ -1021,13 +1021,65 @@ def test_every_public_name_is_listed_in_all():
 
 
 @pytest.mark.parametrize(
-    "name", ["main", "explore/probe", "abcd", "0123456789abcdef0123456789abcdef01234567"]
+    "name", ["HEAD", "main", "explore/probe", "abcd", "0123456789abcdef0123456789abcdef01234567"]
 )
-def test_check_revision_accepts_branches_and_commit_hashes(name):
-    assert guard.check_revision(name) in (name, f"explore/{name}")
+@pytest.mark.parametrize("any_branch", [False, True])
+def test_check_revision_accepts_head_branches_and_commit_hashes(name, any_branch):
+    assert guard.check_revision(name, any_branch=any_branch) in (name, f"explore/{name}")
 
 
-@pytest.mark.parametrize("name", ["-p", "HEAD~1", "main..explore/x", "A1B2C3D4", "x" * 41, ""])
+@pytest.mark.parametrize(
+    "name", ["-p", "HEAD~1", "HEAD^", "head", "@", "main..explore/x", "A1B2C3D4", "x" * 41, ""]
+)
 def test_check_revision_refuses_options_ranges_and_other_refs(name):
     message = refusal(lambda: guard.check_revision(name))
     assert "commit hash" in message
+
+
+# Listing: list_files reaches folders of the workspace's own, never through a link
+
+
+@pytest.mark.parametrize(
+    ("path", "expected"), [(".", ""), ("iteration_001", "iteration_001"), ("env.py", "env.py")]
+)
+def test_list_files_lists_a_folder_or_a_file_of_the_workspace(ws: Path, path: str, expected: str):
+    assert guard.resolve_list_root(ws, path) == ws.resolve() / expected
+
+
+@pytest.mark.parametrize(
+    ("path", "words"),
+    [
+        (".git", "Git's own data"),
+        ("iteration_001/.GIT", "Git's own data"),
+        ("host", "trusted side"),
+        ("../host", "without '..'"),
+        ("/etc", "not the absolute"),
+        ("missing", "does not"),
+    ],
+)
+def test_list_files_refuses_what_read_file_refuses_and_what_is_not_there(ws: Path, path: str, words: str):
+    assert words in refusal(lambda: guard.resolve_list_root(ws, path))
+
+
+def test_list_files_never_lists_through_a_link_even_one_that_stays_inside(ws: Path, outside: Path):
+    link(ws / "inside", "iteration_001")
+    link(ws / "out", outside)
+    link(ws / "nested" / "hop", "../iteration_001")
+    for path in ("inside", "nested/hop", "inside/reward1.py"):
+        assert "never through a symbolic link" in refusal(lambda p=path: guard.resolve_list_root(ws, p)), path
+    assert "leads outside" in refusal(lambda: guard.resolve_list_root(ws, "out"))
+
+
+def test_list_files_refuses_a_withheld_folder_with_its_own_sentence(ws: Path):
+    hidden = {".arbo_history": "only through retrieve_history"}
+    assert refusal(lambda: guard.resolve_list_root(ws, ".arbo_history", hidden)) == hidden[".arbo_history"]
+
+
+@pytest.mark.parametrize("pattern", [None, "*.py", "iteration_*/reward[12].py", "?nv.py", "a" * 200])
+def test_a_glob_of_printable_characters_is_accepted(pattern):
+    assert guard.check_glob(pattern) == pattern
+
+
+@pytest.mark.parametrize("pattern", ["", "a" * 201, "*\n*", "x\x00", 7])
+def test_an_empty_long_or_unprintable_glob_is_refused_with_an_example(pattern):
+    assert "such as '*.py'" in refusal(lambda: guard.check_glob(pattern))

@@ -98,6 +98,7 @@ READ_TOOLS = [
     "get_trajectories",
     "read_file",
     "search_files",
+    "list_files",
     "get_lineage",
     "diff",
 ]

@@ -19,7 +19,7 @@ REFUSALS = [
     pytest.param("read_file", {"path": "host/observations.jsonl"}, "trusted side", id="read-host"),
     pytest.param("read_file", {"path": "-rf"}, "other than '-'", id="read-dash"),
     pytest.param("read_file", {"path": "nothing.py"}, "files that exist", id="read-missing"),
-    pytest.param("read_file", {"path": "iteration_001"}, "search_files", id="read-folder"),
+    pytest.param("read_file", {"path": "iteration_001"}, "list_files(under=", id="read-folder"),
     pytest.param("read_file", {"path": "env.py", "start_line": 5, "end_line": 2}, "1-based", id="read-range"),
     pytest.param("search_files", {"pattern": "(a+)+"}, "repeated group", id="search-backtracking"),
     pytest.param("search_files", {"pattern": "("}, "valid Python regular", id="search-invalid"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 
 import pytest
 from server_fixtures import (
@@ -37,6 +38,7 @@ async def test_the_server_offers_exactly_the_contracted_tools(client):
             "get_trajectories",
             "read_file",
             "search_files",
+            "list_files",
             "get_lineage",
             "diff",
             "checkout",
@@ -187,6 +189,68 @@ async def test_diff_compares_branches_and_the_working_tree(client, run):
     )
     assert working["head"] == "working tree"
     assert "+# tuned" in working["diff"]
+
+
+def git_state(run) -> tuple[str, bytes]:
+    """What `git status` says and the bytes of the workspace's index: a diff must change neither."""
+    status = subprocess.run(
+        ["git", "--no-optional-locks", "status", "--porcelain", "--untracked-files=all"],
+        cwd=run.layout.workspace,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    return status, (run.layout.workspace / ".git" / "index").read_bytes()
+
+
+async def test_diff_alone_shows_this_rounds_uncommitted_work_new_files_included(client, run):
+    structured(await client.call_tool("write_candidate", {"index": 1, "code": GOOD_REWARD}))
+    structured(await client.call_tool("write_analysis", {"text": "reward1: distance.\n"}))
+    before = git_state(run)
+    for arguments in ({}, {"base": "HEAD"}):
+        shown = structured(await client.call_tool("diff", arguments))
+        assert (shown["base"], shown["head"]) == ("HEAD", "working tree")
+        assert set(shown["files"]) == {"analysis.md", "iteration_003/reward1.py"}
+        assert "new file mode" in shown["diff"]
+        assert "+def compute_reward" in shown["diff"]
+    against_main = structured(await client.call_tool("diff", {"base": "main", "path": "iteration_003"}))
+    assert against_main["files"] == ["iteration_003/reward1.py"]
+    assert git_state(run) == before  # the agent's index and status are untouched
+    (run.layout.workspace / ".arbo" / "note.txt").write_text("ignored by .gitignore\n")
+    assert ".arbo/note.txt" not in structured(await client.call_tool("diff", {}))["files"]
+
+
+async def test_list_files_lists_the_workspace_committed_or_not_without_git_or_links(client, run, tmp_path):
+    structured(await client.call_tool("write_candidate", {"index": 2, "code": GOOD_REWARD}))
+    (tmp_path / "secret.txt").write_text("s3cr3t\n")
+    (run.layout.workspace / "leak.txt").symlink_to(tmp_path / "secret.txt")
+    listed = structured(await client.call_tool("list_files", {}))
+    paths = [f["path"] for f in listed["files"]]
+    assert paths == sorted(paths)
+    assert {"env.py", "TASK.md", "iteration_001/reward1.py", "iteration_003/reward2.py"} <= set(paths)
+    assert not [p for p in paths if p.startswith(".git/") or p == "leak.txt"]
+    assert listed["links_skipped"] == 1
+    sizes = {f["path"]: f["bytes"] for f in listed["files"]}
+    assert sizes["iteration_003/reward2.py"] == len(GOOD_REWARD.encode())
+    by_name = structured(await client.call_tool("list_files", {"pattern": "reward*.py"}))
+    assert [f["path"] for f in by_name["files"]] == [
+        "iteration_001/reward1.py",
+        "iteration_001/reward2.py",
+        "iteration_003/reward2.py",
+    ]
+    by_path = structured(await client.call_tool("list_files", {"pattern": "iteration_003/*", "limit": 1}))
+    assert (by_path["total"], by_path["truncated"]) == (1, False)
+    first = structured(await client.call_tool("list_files", {"under": "iteration_001", "limit": 1}))
+    assert (first["total"], first["truncated"], len(first["files"])) == (2, True, 1)
+    rest = structured(
+        await client.call_tool("list_files", {"under": "iteration_001", "cursor": first["next_cursor"]})
+    )
+    assert [f["path"] for f in first["files"] + rest["files"]] == [
+        "iteration_001/reward1.py",
+        "iteration_001/reward2.py",
+    ]
+    for under, words in ((".git", "Git's own data"), ("leak.txt", "leads outside"), ("none", "does not")):
+        assert words in error_text(await client.call_tool("list_files", {"under": under})), under
 
 
 async def test_an_exploit_round_merges_the_probe_writes_and_commits_once(client, run):

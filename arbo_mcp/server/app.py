@@ -16,7 +16,7 @@ from mcp.server.mcpserver.exceptions import ResourceError, ResourceNotFoundError
 from mcp.server.subscriptions import InMemorySubscriptionBus
 from mcp.shared.exceptions import MCPError
 
-from arbo_mcp.server import reads, retrieval_tool, writes
+from arbo_mcp.server import reads, retrieval_tool, workspace_reads, writes
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
@@ -102,6 +102,7 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
         log_level="WARNING",
     )
     reads.register(server, variant)
+    workspace_reads.register(server, variant)
     writes.register(server, variant, facts.state_fields if facts is not None else None)
     retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
     server.middleware.append(CallCheck(server))

@@ -1,4 +1,4 @@
-"""Workspace files for the agent: line ranges, a regex search with a deadline, candidate checks, atomic writes, diffs.
+"""Workspace files for the agent: line ranges, listings, candidate checks, atomic writes, diffs.
 
 Every function takes paths the guard has already resolved; what it refuses itself (a folder where a file
 was asked for, binary data, a broken candidate) it refuses with `GuardError`, so the server reports it the
@@ -13,9 +13,11 @@ loop, so their cost falls on the caller alone.
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import os
 import selectors
 import signal
+import stat
 import subprocess
 import tempfile
 import time
@@ -30,6 +32,7 @@ MAX_READ_LINES = 2000
 MAX_READ_BYTES = 256 * 1024
 MAX_DIFF_BYTES = 200 * 1024
 MAX_READ_FILE_BYTES = 64 * 1024 * 1024
+MAX_LIST_ENTRIES = 20_000
 GIT_SECONDS = 5.0
 _PIECE_CHARS = 64 * 1024
 
@@ -52,12 +55,12 @@ def read_lines(path: Path, start: int, end: int | None) -> Slice:
     line no more memory than the cap. A first line longer than the cap is returned cut at it.
     """
     if path.is_dir():
-        raise GuardError("read_file reads files; this is a folder: search it with search_files(under=...).")
+        raise GuardError("read_file reads files; this is a folder: list it with list_files(under=...).")
     try:
         size = path.stat().st_size
     except FileNotFoundError:
         raise GuardError(
-            "read_file reads files that exist; this path does not: list files with search_files."
+            "read_file reads files that exist; this path does not: see what there is with list_files."
         ) from None
     if size > MAX_READ_FILE_BYTES:
         raise GuardError(
@@ -154,31 +157,50 @@ _GIT_OPTIONS = ["-c", "core.hooksPath=/dev/null", "-c", "core.fsmonitor=false", 
 
 
 def git_diff(
-    workspace: Path, base: str, head: str | None, path: str | None, seconds: float = GIT_SECONDS
+    workspace: Path,
+    base: str,
+    head: str | None,
+    path: str | None,
+    seconds: float = GIT_SECONDS,
+    exclude: tuple[str, ...] = (),
 ) -> tuple[str, list[str], bool]:
     """`git diff base [head] [-- path]`: (text, changed paths, truncated). No external diff or textconv.
 
-    Both git calls share `seconds`, and their output is read up to a cap, so huge or many files cost a
-    bounded time and memory; past the deadline the diff is refused with what to do instead.
+    Without `head` the working tree is compared, new files included: git runs on a private index made
+    from HEAD plus an intent-to-add entry for every untracked, not ignored file (no object is written and
+    the workspace's own index is never touched). `exclude` names top-level folders left out. Every git
+    call shares `seconds` and its output is read up to a cap, so huge or many files cost a bounded time
+    and memory; past the deadline the diff is refused with what to do instead.
     """
     revs = [base] if head is None else [base, head]
-    pathspec = ["--", path] if path else ["--"]
+    pathspec = ["--", path or ".", *(f":(exclude,top){name}" for name in exclude)]
     common = ["git", *_GIT_OPTIONS, "diff", "--no-color", "--no-ext-diff", "--no-textconv", *revs]
-    env = {**os.environ, **_GIT_ENV}
     deadline = time.monotonic() + seconds
     too_long = GuardError(
         f"diff stopped after {seconds:g} s: these versions differ in files too large or too many to "
         "compare in time. Narrow it with `path` to one candidate file, or compare two commits."
     )
-    names = _run_capped([*common, "--name-only", *pathspec], workspace, env, MAX_DIFF_BYTES, deadline)
-    if names.timed_out:
-        raise too_long
-    if names.code not in (0, None):
-        raise GuardError(
-            "diff compares commits (full or abbreviated hashes) or branches that exist; "
-            f"git says: {names.err.decode('utf-8', 'replace').strip()[:200]}"
-        )
-    body = _run_capped([*common, *pathspec], workspace, env, MAX_DIFF_BYTES, deadline)
+    with tempfile.TemporaryDirectory(prefix="arbo-diff-") as scratch:
+        env = {**os.environ, **_GIT_ENV}
+        if head is None:
+            env["GIT_INDEX_FILE"] = str(Path(scratch) / "index")
+            for step in (["read-tree", "HEAD"], ["add", "--intent-to-add", "--all", *pathspec]):
+                done = _run_capped(["git", *_GIT_OPTIONS, *step], workspace, env, MAX_DIFF_BYTES, deadline)
+                if done.timed_out:
+                    raise too_long
+                if done.code not in (0, None):
+                    raise GuardError(
+                        f"diff could not list the working tree: {done.err.decode('utf-8', 'replace').strip()[:200]}"
+                    )
+        names = _run_capped([*common, "--name-only", *pathspec], workspace, env, MAX_DIFF_BYTES, deadline)
+        if names.timed_out:
+            raise too_long
+        if names.code not in (0, None):
+            raise GuardError(
+                "diff compares 'HEAD', commits (full or abbreviated hashes) or branches that exist; "
+                f"git says: {names.err.decode('utf-8', 'replace').strip()[:200]}"
+            )
+        body = _run_capped([*common, *pathspec], workspace, env, MAX_DIFF_BYTES, deadline)
     if body.timed_out:
         raise too_long
     if body.code not in (0, None):
@@ -188,6 +210,70 @@ def git_diff(
         changed = changed[:-1]  # the last name may be cut
     text = body.out[:MAX_DIFF_BYTES].decode("utf-8", errors="replace")
     return text, changed, body.capped or names.capped
+
+
+@dataclass(frozen=True)
+class Listing:
+    files: list[tuple[str, int]]
+    """(workspace path, bytes) of every regular file that matched, sorted by path."""
+    links: int
+    """Symbolic links left out."""
+    capped: bool
+    """The walk stopped after `MAX_LIST_ENTRIES` entries."""
+
+
+_UNLISTED_DIRS = frozenset({".git", "__pycache__"})
+
+
+def list_workspace(
+    root: Path, under: Path, pattern: str | None, withheld: frozenset[str] = frozenset()
+) -> Listing:
+    """The regular files below `under` (a folder or one file the guard resolved inside `root`) whose path
+    matches the glob `pattern`: against the workspace path when it holds a `/`, else against the file
+    name. `.git` at any depth, a top-level `host` and the top-level folders in `withheld` (lower case)
+    are left out; so are symbolic links, which are never followed (counted in `links`)."""
+    found: list[tuple[str, int]] = []
+    links = seen = 0
+
+    def keep(path: Path, info: os.stat_result) -> None:
+        relative = path.relative_to(root).as_posix()
+        subject = relative if pattern is not None and "/" in pattern else path.name
+        if pattern is None or fnmatch.fnmatchcase(subject, pattern):
+            found.append((relative, info.st_size))
+
+    if under.is_file():
+        keep(under, under.lstat())
+        return Listing(found, 0, False)
+    for here, dirs, names in os.walk(under, followlinks=False):
+        top = Path(here) == root
+        kept = []
+        for name in sorted(dirs):
+            folded = name.casefold()
+            if (
+                folded in _UNLISTED_DIRS
+                or folded == ".git"
+                or (top and (folded == "host" or folded in withheld))
+            ):
+                continue
+            if (Path(here) / name).is_symlink():
+                links += 1
+                continue
+            kept.append(name)
+        dirs[:] = kept
+        for name in sorted(names):
+            seen += 1
+            if seen > MAX_LIST_ENTRIES:
+                return Listing(sorted(found), links, True)
+            path = Path(here) / name
+            try:
+                info = path.lstat()
+            except OSError:
+                continue
+            if stat.S_ISLNK(info.st_mode):
+                links += 1
+            elif stat.S_ISREG(info.st_mode):
+                keep(path, info)
+    return Listing(sorted(found), links, False)
 
 
 @dataclass(frozen=True)

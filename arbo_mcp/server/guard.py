@@ -13,6 +13,8 @@ Decisions worth knowing:
   refused too, as writes refuse it: a hard link is the one way to make a file outside the workspace
   look like one inside (the sandbox keeps agents from making one to a host file; this holds without it).
 - `.git` (at any depth, in any case) is never served as files: history goes through the git tools.
+- A listing (`list_files`) never passes through a symbolic link, neither to reach the folder it lists
+  nor inside it (links are left out and counted): it shows the workspace's own files only.
 - A top-level `host` is refused too, although the run layout never puts one inside the workspace: it
   is the trusted side's folder, and refusing the name keeps it unreachable should the server ever be
   pointed at the run directory instead of its workspace.
@@ -46,6 +48,7 @@ __all__ = [
     "check_branch",
     "check_code_size",
     "check_cursor",
+    "check_glob",
     "check_limit",
     "check_line_range",
     "check_max_points",
@@ -54,6 +57,7 @@ __all__ = [
     "check_round_id",
     "explore_branch",
     "make_cursor",
+    "resolve_list_root",
     "resolve_read_path",
     "resolve_write_path",
 ]
@@ -65,6 +69,7 @@ CODE_LIMIT_BYTES = 64 * 1024
 ANALYSIS_LIMIT_BYTES = 32 * 1024
 MAX_POINTS = 10_000
 MAX_REGEX_CHARS = 200
+MAX_GLOB_CHARS = 200
 
 _CONTROL = re.compile(r"[\x00-\x1f\x7f]")
 _WRITE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
@@ -190,6 +195,34 @@ def resolve_read_path(workspace: Path, path: str, withheld: Mapping[str, str] | 
             "anywhere, so it is refused: read a file written with write_candidate or by git."
         )
     return real
+
+
+def resolve_list_root(workspace: Path, path: str, withheld: Mapping[str, str] | None = None) -> Path:
+    """The folder (or file) `list_files` lists: as `resolve_read_path` judges it, and reached through no
+    symbolic link at all, since a listing that followed one would show what lies elsewhere."""
+    target = resolve_read_path(workspace, path, withheld)
+    root = Path(os.path.realpath(workspace))
+    link = _first_symlink(root, _parts(path))
+    if link is not None:
+        raise GuardError(
+            f"list_files lists the workspace's own folders, never through a symbolic link such as "
+            f"{_show(link)}: give the folder it points to, if it lies in the workspace."
+        )
+    if not target.exists():
+        raise GuardError(f"list_files lists a folder or file that exists; {_show(path)} does not.")
+    return target
+
+
+def check_glob(pattern: str | None) -> str | None:
+    """A `list_files` pattern: a shell glob of 1 to 200 printable characters (`*`, `?`, `[...]`), or None."""
+    if pattern is None:
+        return None
+    if not isinstance(pattern, str) or not 1 <= len(pattern) <= MAX_GLOB_CHARS or _CONTROL.search(pattern):
+        raise GuardError(
+            f"Patterns are shell globs of 1 to {MAX_GLOB_CHARS} printable characters, such as '*.py' or "
+            f"'iteration_*/reward*.py'; got {_show(pattern)}."
+        )
+    return pattern
 
 
 def resolve_write_path(workspace: Path, candidate_dir: str, path: str) -> Path:
@@ -324,23 +357,24 @@ def check_any_branch(name: str) -> str:
 
 
 def check_revision(name: str, *, any_branch: bool = False) -> str:
-    """A version to compare: a branch (`main`, `explore/<name>`, or any plain name when `any_branch`)
-    or a commit hash of 4 to 40 hex digits."""
-    if isinstance(name, str) and _COMMIT.fullmatch(name):
+    """A version to compare: `HEAD` (the checked-out branch's newest commit), a branch (`main`,
+    `explore/<name>`, or any plain name when `any_branch`) or a commit hash of 4 to 40 hex digits."""
+    if isinstance(name, str) and (name == "HEAD" or _COMMIT.fullmatch(name)):
         return name
     if any_branch:
         try:
             return check_any_branch(name)
         except GuardError:
             raise GuardError(
-                f"Versions are branch names or commit hashes of 4 to 40 lowercase hex digits; got {_show(name)}."
+                "Versions are 'HEAD', branch names or commit hashes of 4 to 40 lowercase hex digits; "
+                f"got {_show(name)}."
             ) from None
     try:
         return check_branch(name)
     except GuardError:
         raise GuardError(
-            "Versions are 'main', 'explore/<name>' or a commit hash of 4 to 40 lowercase hex digits; "
-            f"got {_show(name)}."
+            "Versions are 'HEAD', 'main', 'explore/<name>' or a commit hash of 4 to 40 lowercase hex "
+            f"digits; got {_show(name)}."
         ) from None
 
 

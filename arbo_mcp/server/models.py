@@ -157,6 +157,21 @@ class FileSlice(BaseModel):
     )
 
 
+class ListedFile(BaseModel):
+    """One file of the workspace."""
+
+    path: str = Field(description="Workspace path.")
+    bytes: int = Field(description="Size in bytes.")
+
+
+class FileList(Page):
+    """The workspace's files below a folder, sorted by path."""
+
+    files: list[ListedFile] = Field(description="The files of this page.")
+    links_skipped: int = Field(description="Symbolic links left out (never followed).")
+    walk_capped: bool = Field(description="True if the walk stopped at 20,000 entries: narrow `under`.")
+
+
 class SearchMatch(BaseModel):
     """One line that matched."""
 

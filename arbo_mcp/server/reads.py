@@ -1,9 +1,10 @@
-"""The read tools: the round, the history, curves, tracebacks, files, lineage and diffs. None of them writes."""
+"""The round and history read tools: the round, rounds, candidates, curves, tracebacks, trajectories. None
+of them writes; the workspace's own read tools (files, listings, search, lineage, diffs) are in
+`workspace_reads.py`."""
 
 from __future__ import annotations
 
 import contextlib
-import re
 from collections.abc import Callable, Iterator
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -13,7 +14,7 @@ from mcp.server.mcpserver.exceptions import ToolError
 from mcp_types import ToolAnnotations
 from pydantic import Field
 
-from arbo_mcp.server import files, guard
+from arbo_mcp.server import guard
 from arbo_mcp.server.history import HistoryIndex, Row, downsample
 from arbo_mcp.server.models import (
     DEFAULT_CANDIDATE_FIELDS,
@@ -21,15 +22,8 @@ from arbo_mcp.server.models import (
     CandidateField,
     CandidatesPage,
     Curves,
-    DiffView,
-    FileSlice,
-    LineageCandidate,
-    LineageCommit,
-    LineageView,
     RoundsPage,
     RoundSummary,
-    SearchMatch,
-    SearchResult,
     TracebackView,
     TrajectoriesView,
 )
@@ -168,14 +162,6 @@ def find_candidate(state: RunState, file: str) -> Row:
     return row
 
 
-_LINEAGE_WITHOUT_SCORES = (
-    "The search tree: every branch and its head, and every commit on a branch (oldest first) with its "
-    "parents, the branches it heads, the files it changed and the round its subject names. Scores are "
-    "not shown in this run's history variant: `candidates` is always empty. Paginated by commit."
-)
-_ROUND_SUBJECT = re.compile(r"Round ([1-9][0-9]{0,5}):")
-
-
 def withheld(variant: Variant) -> dict[str, str]:
     """The workspace folders the read tools refuse under `variant`, each with its refusal."""
     if variant.history_tools:
@@ -196,7 +182,6 @@ def withheld(variant: Variant) -> dict[str, str]:
 def register(server: MCPServer, variant: Variant) -> None:
     """Add the read tools `variant` serves to `server`."""
     tool = tool_registrar(server, variant)
-    hidden = withheld(variant)
 
     @tool(annotations=READ_ONLY)
     async def get_round(ctx: Context) -> RoundState:
@@ -365,142 +350,3 @@ def register(server: MCPServer, variant: Variant) -> None:
             )
         except TrajectoryRequestError as error:
             raise ToolError(str(error)) from None
-
-    @tool(annotations=READ_ONLY)
-    async def read_file(
-        ctx: Context,
-        path: Annotated[
-            str, Field(description="Workspace-relative path, e.g. env.py or iteration_002/reward1.py.")
-        ],
-        start_line: Annotated[int, Field(ge=1, description="First line to return (1-based).")] = 1,
-        end_line: Annotated[
-            int | None, Field(ge=1, description="Last line (inclusive); default the end.")
-        ] = None,
-    ) -> FileSlice:
-        """Any text file of the workspace, whole or a range of lines (at most 2,000 lines or 256 KB per
-        call; `truncated` says when to ask for more; a single line over 256 KB comes back cut, and
-        `line_cut` says so). Start with env.py."""
-        state = lifespan_state(ctx)
-
-        def read() -> tuple[Any, files.Slice]:
-            with refusals():
-                start, end = guard.check_line_range(start_line, end_line)
-                target = guard.resolve_read_path(state.workspace, path, hidden)
-                return target, files.read_lines(target, start, end)
-
-        target, part = await off_the_loop(state, read)
-        return FileSlice(
-            path=target.relative_to(state.workspace.resolve()).as_posix(),
-            start_line=part.start,
-            end_line=part.end,
-            total_lines=part.total,
-            text=part.text,
-            truncated=part.truncated,
-            line_cut=part.line_cut,
-        )
-
-    @tool(annotations=READ_ONLY)
-    async def search_files(
-        ctx: Context,
-        pattern: Annotated[str, Field(description="A Python regular expression, e.g. 'def compute_reward'.")],
-        under: Annotated[str, Field(description="Folder or file to search, workspace-relative.")] = ".",
-        ignore_case: bool = False,
-        limit: Limit = 100,
-        cursor: Cursor = None,
-    ) -> SearchResult:
-        """Lines matching a regular expression in the workspace's text files (.git excluded, symbolic
-        links not followed, at most 16 MB scanned and 10,000 matches per call). A search that takes
-        more than 3 s is stopped and refused: make the pattern more specific. Paginated by match."""
-        state = lifespan_state(ctx)
-
-        with refusals():
-            compiled = guard.check_regex(pattern, ignore_case=ignore_case)
-            target = guard.resolve_read_path(state.workspace, under, hidden)
-            if not target.exists():
-                raise guard.GuardError(
-                    f"search_files searches a folder or file that exists; {under[:60]!r} does not."
-                )
-            scan = await state.searches.search(state.workspace.resolve(), target, compiled, frozenset(hidden))
-        with refusals():
-            chunk, meta = page(scan.hits, limit, cursor)
-        return SearchResult(
-            matches=[SearchMatch(path=h.path, line=h.line, text=h.text) for h in chunk],
-            files_scanned=scan.scanned,
-            files_skipped=scan.skipped,
-            scan_capped=scan.capped,
-            **meta,
-        )
-
-    @tool(annotations=READ_ONLY, description=None if variant.history_tools else _LINEAGE_WITHOUT_SCORES)
-    async def get_lineage(ctx: Context, limit: Limit = 200, cursor: Cursor = None) -> LineageView:
-        """The search tree: every branch and its head, and every commit on a branch (oldest first) with
-        its parents, the branches it heads, the round it records and the candidates trained from it with
-        their scores. Paginated by commit."""
-        state = lifespan_state(ctx)
-        with refusals(), state.repo() as repo:
-            lineage = repo.lineage()
-        # Scores are observations: the restricted histories show the tree without them.
-        by_commit = state.history.by_commit() if variant.history_tools else {}
-        heads: dict[str, list[str]] = {}
-        for branch in lineage.branches:
-            heads.setdefault(branch.head, []).append(branch.name)
-        commits = [
-            LineageCommit(
-                commit=c.sha,
-                parents=c.parents,
-                subject=c.subject,
-                heads=heads.get(c.sha, []),
-                files=c.files,
-                round=_lineage_round(c.subject, by_commit.get(c.sha), variant),
-                candidates=[
-                    LineageCandidate(round=r.round, file=r.record.file, score=r.record.score)
-                    for r in by_commit.get(c.sha, [])
-                ],
-            )
-            for c in lineage.commits
-        ]
-        with refusals():
-            chunk, meta = page(commits, limit, cursor)
-        return LineageView(
-            bootstrap_sha=lineage.bootstrap_sha,
-            current_branch=lineage.current_branch,
-            branches={b.name: b.head for b in lineage.branches},
-            commits=chunk,
-            **meta,
-        )
-
-    @tool(annotations=READ_ONLY)
-    async def diff(
-        ctx: Context,
-        base: Annotated[str, Field(description="main, explore/<name> or a commit hash.")],
-        head: Annotated[
-            str | None, Field(description="Another version; omit to compare base with the working tree.")
-        ] = None,
-        path: Annotated[str | None, Field(description="Limit the diff to this workspace path.")] = None,
-    ) -> DiffView:
-        """A unified diff between two versions (branches or commits), or between one version and the
-        uncommitted working tree; optionally one path only. Cut at 200 KB; refused past 5 s."""
-        state = lifespan_state(ctx)
-        with refusals():
-            free = not variant.branch_discipline
-            base = guard.check_revision(base, any_branch=free)
-            head = guard.check_revision(head, any_branch=free) if head is not None else None
-            if path is not None:
-                resolved = guard.resolve_read_path(state.workspace, path, hidden)
-                path = resolved.relative_to(state.workspace.resolve()).as_posix()
-
-        def compare() -> tuple[str, list[str], bool]:
-            with refusals():
-                return files.git_diff(state.workspace, base, head, path)
-
-        text, changed, truncated = await off_the_loop(state, compare)
-        return DiffView(base=base, head=head or "working tree", files=changed, diff=text, truncated=truncated)
-
-
-def _lineage_round(subject: str, rows: list[Row] | None, variant: Variant) -> int | None:
-    """The round of a commit: the host's record where the history tools are served, else the round a
-    commit_round commit names in its subject (`Round 3: ...`)."""
-    if variant.history_tools:
-        return rows[0].round if rows else None
-    found = _ROUND_SUBJECT.match(subject)
-    return int(found[1]) if found else None

@@ -193,8 +193,10 @@ training-distribution episodes.",
     "retrieve_history": "the k past observations a retriever selects for your query.",
     "read_file": "any workspace file, whole or a range of lines; start with `env.py`.",
     "search_files": "a regular-expression search over the workspace.",
+    "list_files": "the workspace's files and their sizes, committed or not, optionally by a glob.",
     "get_lineage": "branches and commits, their parents, and the candidates and scores each commit holds.",
-    "diff": "what changed between two versions.",
+    "diff": "what changed between two versions; `diff()` alone shows your uncommitted work, new files "
+    "included, against the branch head.",
 }
 _READ_TOOLS_RESTRICTED = {
     **_READ_TOOLS,

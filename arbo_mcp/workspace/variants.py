@@ -58,6 +58,7 @@ _ALWAYS = frozenset(
         "get_round",
         "read_file",
         "search_files",
+        "list_files",
         "get_lineage",
         "diff",
         "checkout",
