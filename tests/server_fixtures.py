@@ -81,6 +81,7 @@ class Run:
                 "state": "proposing",
                 "candidate_dir": RunLayout.iteration_name(number),
                 "attempts_used": current.attempts_used + 1,
+                "progress": [],
             }
         )
         write_round(self.layout, following)

@@ -11,6 +11,7 @@ from server_fixtures import structured
 
 from arbo_mcp.server import build_server
 from arbo_mcp.server.retrieval_rank import RECENCY_DECAY, TfidfIndex, rank_embed, rank_ga, tokens
+from arbo_mcp.server.retrieval_tool import FORMULAS
 from arbo_mcp.workspace import (
     CandidateRecord,
     Observation,
@@ -198,6 +199,9 @@ async def test_the_tool_describes_its_ranking_and_bounds_k(retrieval_run):
     async with Client(build_server(run.root)) as client:
         (tool,) = [t for t in (await client.list_tools()).tools if t.name == "retrieve_history"]
         too_many = await client.call_tool("retrieve_history", {"query": "x", "k": 21})
-    assert "norm(recency) + norm(importance) + norm(relevance)" in tool.description
+    assert "ranked by recency, score and relevance to `query`" in tool.description
+    assert (
+        "norm(recency) + norm(importance) + norm(relevance)" in FORMULAS["ga"]
+    )  # in every answer's `formula`
     assert tool.annotations.read_only_hint is True
     assert too_many.is_error

@@ -38,7 +38,7 @@ SCHEMA_REFUSALS = [
     pytest.param(
         "list_rounds",
         {"limit": 9999},
-        "list_rounds's argument 'limit' must be at most 500 (most items to return in one page); got 9999.",
+        "list_rounds's argument 'limit' must be at most 500 (items per page); got 9999.",
         id="above-maximum",
     ),
     pytest.param(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import anyio
 import pytest
 from mcp import Client
@@ -50,7 +52,7 @@ async def test_a_2025_client_subscribed_with_resources_subscribe_hears_of_the_ne
             await client.subscribe_resource(ROUND_URI)
         run.publish_next_round()
         assert await updates.next() == ROUND_URI
-        assert '"round": 4' in resource_text(await client.read_resource(ROUND_URI))
+        assert json.loads(resource_text(await client.read_resource(ROUND_URI)))["round"] == 4
 
 
 async def test_a_2025_client_hears_only_what_it_still_subscribes_to(run, updates):
@@ -75,4 +77,4 @@ async def test_a_2026_client_listening_with_subscriptions_listen_hears_of_the_ne
             with anyio.fail_after(10):
                 event = await subscription.__anext__()
         assert event == ResourceUpdated(uri=ROUND_URI)
-        assert '"round": 4' in resource_text(await client.read_resource(ROUND_URI))
+        assert json.loads(resource_text(await client.read_resource(ROUND_URI)))["round"] == 4

@@ -304,8 +304,12 @@ async def test_an_explore_round_starts_a_new_branch_from_the_bootstrap_commit(cl
 
 async def test_wait_for_next_round_times_out_when_the_host_publishes_nothing(client):
     result = structured(await client.call_tool("wait_for_next_round", {"timeout_seconds": 0.3}))
-    assert result["advanced"] is False
-    assert result["round"]["round"] == 3
+    assert (result["advanced"], result["round"], result["state"], result["finished"]) == (
+        False,
+        3,
+        "proposing",
+        False,
+    )
     assert 0.3 <= result["waited_seconds"] < 5
 
 
@@ -314,9 +318,8 @@ async def test_wait_for_next_round_returns_the_round_published_after_the_one_com
     result = structured(
         await client.call_tool("wait_for_next_round", {"after_round": 3, "timeout_seconds": 10})
     )
-    assert result["advanced"] is True
-    assert result["round"]["round"] == 4
-    assert result["round"]["candidate_dir"] == "iteration_004"
+    assert (result["advanced"], result["round"], result["state"]) == (True, 4, "proposing")
+    assert structured(await client.call_tool("get_round", {}))["candidate_dir"] == "iteration_004"
 
 
 async def test_the_resources_serve_the_round_the_task_and_the_observations(client, run):

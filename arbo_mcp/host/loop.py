@@ -55,6 +55,7 @@ from arbo_mcp.host.journal import (
 from arbo_mcp.host.key import create_key, load_key
 from arbo_mcp.host.recording import RunRecording
 from arbo_mcp.host.rerun_options import RerunOptions
+from arbo_mcp.host.round_progress import RoundProgress
 from arbo_mcp.host.runconfig import NONE, RunConfig, read_run_toml, uses_endpoint, write_run_toml
 from arbo_mcp.host.session import Sessions, handed_over, kill_orphan
 from arbo_mcp.workspace import (
@@ -75,7 +76,12 @@ from arbo_mcp.workspace import (
     write_round,
     write_task_facts,
 )
-from arbo_mcp.workspace.prompts import render_published_round, render_task_prompt, steering_prompt
+from arbo_mcp.workspace.prompts import (
+    render_published_round,
+    render_task_prompt,
+    schedule_plan,
+    steering_prompt,
+)
 from tasks.rollout import view_of
 
 COMMIT_POLL_S = 0.5
@@ -140,8 +146,8 @@ class Host:
         self.layout = RunLayout(Path(root).resolve())
         self.executor = executor or ExecutorOptions()
         self.config = read_run_toml(self.layout.run_toml)
-        self.variant = self.config.variant.for_task(self.task.spec.records_trajectories)
         self.task = tasks.make(self.config.task)
+        self.variant = self.config.variant.for_task(self.task.spec.records_trajectories)
         self.progress = progress or LoopProgress()
         refusal = refusal_without_sandbox(self.config)
         if refusal is not None:
@@ -295,7 +301,7 @@ class Host:
         )
         evaluated = self.journal.last(EvaluationDone, n)
         if evaluated is None:
-            evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, check)))
+            evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, check, mode)))
         if self.sessions.running and self._last_round(len(evaluated.results)):
             self.sessions.end(n, lambda: self._publish_done(n, mode))
         self._append(n, mode, check, evaluated.results)
@@ -471,7 +477,7 @@ class Host:
             time.sleep(COMMIT_POLL_S)
         return AgentOutcome(returncode=None, timed_out=True, seconds=time.monotonic() - started)
 
-    def _evaluate(self, n: int, check: CommitCheck) -> list[CandidateRecord]:
+    def _evaluate(self, n: int, check: CommitCheck, mode: Mode) -> list[CandidateRecord]:
         if not check.files:
             return []
         import oracle  # the trusted side alone pays for torch and SB3
@@ -486,16 +492,20 @@ class Host:
             for c in o.raw.candidates:
                 scored.setdefault(c.code_sha, c.duplicate_of or c.file)
         cache = oracle.ResultCache(self.layout.cache, key=self.key, only=frozenset(scored))
-        results = oracle.evaluate_batch(
-            self.config.task,
-            batch,
-            seed=self.config.seed,
-            profile=self.config.profile,
-            cache=cache,
-            progress=self.progress.candidate_progress,
-            recordings=[self.recording.candidate(n, f) for f in check.files] if self.recording else None,
-            executor=self._executor(n),
-        )
+        evaluating = self._round_state(n, mode, "evaluating", deadline=None)
+        with RoundProgress(
+            self.layout, evaluating, check.files, profile.timesteps, also=self.progress.candidate_progress
+        ) as progress:
+            results = oracle.evaluate_batch(
+                self.config.task,
+                batch,
+                seed=self.config.seed,
+                profile=self.config.profile,
+                cache=cache,
+                progress=progress,
+                recordings=[self.recording.candidate(n, f) for f in check.files] if self.recording else None,
+                executor=self._executor(n),
+            )
         for name in dict.fromkeys(cache.rejected):
             self._event(
                 n,
@@ -603,6 +613,12 @@ class Host:
             )
         return entry
 
+    def _steering(self, n: int, mode: Mode) -> str:
+        # What is true of this run now: its incumbent, and what its schedule does with the rounds left.
+        left = min(self.config.max_attempts - self.attempts_used, self.config.budget - self.samples_used)
+        plan = schedule_plan(self.config.schedule, n, max(1, left))
+        return steering_prompt(mode, bootstrap_sha=self.bootstrap_sha, incumbent=self.incumbent, plan=plan)
+
     def _round_state(self, n: int, mode: Mode, state: str, deadline: datetime | None) -> RoundState:
         last = (
             self.observations[-1].condensed() if self.variant.bounded_context and self.observations else None
@@ -610,7 +626,7 @@ class Host:
         return RoundState(
             round=n,
             mode=mode,
-            steering_prompt="" if mode == "none" else steering_prompt(mode, bootstrap_sha=self.bootstrap_sha),
+            steering_prompt="" if mode == "none" else self._steering(n, mode),
             state=state,
             candidate_dir=RunLayout.iteration_name(n),
             n_max=self.config.n_max,

@@ -13,6 +13,7 @@ import tasks
 from arbo_mcp.host import agents
 from arbo_mcp.host.agents import sandbox
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
+from arbo_mcp.host.budget_warning import never_exploits
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.loop import Host, LoopProgress, create_run
@@ -267,6 +268,10 @@ def run(
         raise click.ClickException(str(exc)) from None
     err.print(f"run [bold]{root}[/]")
     err.print(_isolation_line(host.config))
+    if warning := never_exploits(
+        host.config.schedule, host.config.budget, host.config.n_max, host.config.max_attempts
+    ):
+        err.print(warning, highlight=False)
     if host.variant != Variant():
         how = "one agent session for the whole search" if host.variant.session else "one agent run per round"
         err.print(f"ablation: {host.variant.label()} ({how}; docs/ablations.md)")

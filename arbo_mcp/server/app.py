@@ -19,6 +19,8 @@ from mcp.shared.exceptions import MCPError
 from arbo_mcp.server import reads, retrieval_tool, workspace_reads, writes
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
+from arbo_mcp.server.round_view import round_view
+from arbo_mcp.server.schemas import compact_tools
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
 from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round, read_task_facts
 from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_published_round
@@ -105,6 +107,7 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
     workspace_reads.register(server, variant)
     writes.register(server, variant, facts.state_fields if facts is not None else None)
     retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
+    compact_tools(server)
     server.middleware.append(CallCheck(server))
     _register_resources(server, layout, history, variant)
     _register_prompt(server, layout, variant)
@@ -124,10 +127,10 @@ def _register_resources(
 ) -> None:
     @server.resource(ROUND_URI, name="current_round", mime_type="application/json")
     def round_current() -> str:
-        """The round the host has published: number, mode, steering prompt, state, budget and incumbent.
-        Subscribe to it to hear when the next round starts."""
+        """What get_round answers: the round, its state, the budget used and left, the incumbent, the
+        training progress. Subscribe to hear when it changes."""
         try:
-            return read_round(layout).model_dump_json(indent=2)
+            return round_view(read_round(layout), variant, history).model_dump_json()
         except WorkspaceError as error:
             raise ResourceNotFoundError(str(error)) from None
 

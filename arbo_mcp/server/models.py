@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from arbo_mcp.workspace import Decision, FailureKind, HostEvent, Mode, RoundState, Series
+from arbo_mcp.workspace import Decision, FailureKind, HostEvent, Mode, RoundStateName, Series
 
 CandidateField = Literal[
     "round",
@@ -264,8 +264,10 @@ class CommitResult(BaseModel):
 
 
 class WaitResult(BaseModel):
-    """What `wait_for_next_round` saw."""
+    """What `wait_for_next_round` saw; get_round has the round itself."""
 
     advanced: bool = Field(description="True if the host published a later round (or ended the run).")
-    waited_seconds: float = Field(description="How long the call waited.")
-    round: RoundState | None = Field(description="The round now published; None if there is none.")
+    waited_seconds: float
+    round: int | None = Field(description="The round now published; None if there is none yet.")
+    state: RoundStateName | None = Field(description="Its state.")
+    finished: bool = Field(description="True once the run is over.")

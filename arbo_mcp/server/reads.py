@@ -28,6 +28,7 @@ from arbo_mcp.server.models import (
     TrajectoriesView,
 )
 from arbo_mcp.server.offer import tool_registrar
+from arbo_mcp.server.round_view import RoundView, round_view, view_model
 from arbo_mcp.server.state import RunState, lifespan_state
 from arbo_mcp.server.trajectories import TrajectoryRequestError, select_trajectories
 from arbo_mcp.workspace import FailureKind, Observation, RoundState, WorkspaceError, read_round
@@ -36,11 +37,11 @@ from arbo_mcp.workspace.variants import Variant
 MAX_PAGE = 500
 READ_ONLY = ToolAnnotations(read_only_hint=True, idempotent_hint=True, open_world_hint=False)
 
-Limit = Annotated[int, Field(ge=1, le=500, description="Most items to return in one page.")]
-Cursor = Annotated[str | None, Field(description="next_cursor of the previous page; omit for the first.")]
+Limit = Annotated[int, Field(ge=1, le=500, description="Items per page.")]
+Cursor = Annotated[str | None, Field(description="The previous page's next_cursor; omit for the first.")]
 CandidateFile = Annotated[
     str,
-    Field(description="The candidate's workspace path, as in the observations: iteration_003/reward2.py."),
+    Field(description="The candidate's path, e.g. iteration_003/reward2.py."),
 ]
 
 
@@ -183,16 +184,25 @@ def register(server: MCPServer, variant: Variant) -> None:
     """Add the read tools `variant` serves to `server`."""
     tool = tool_registrar(server, variant)
 
-    @tool(annotations=READ_ONLY)
-    async def get_round(ctx: Context) -> RoundState:
-        """The round the host has published: number, mode, steering prompt, state, candidate folder,
-        N_max, budget used and left, the bootstrap commit and the incumbent. Start every round here."""
-        return current_round(lifespan_state(ctx))
+    async def get_round(ctx: Context) -> RoundView:
+        """The current round: mode, steering prompt, state, budget used (before this round) and left (this one
+        included), incumbent, training progress while evaluating, `finished` at the end. Start every round
+        here.
+
+        Under the histories that serve the observation log, `last_round` summarises the last recorded round;
+        under `no-observations` it is that round's whole observation line, its curves cut to a few points; the
+        retrieval histories have no `last_round`."""
+        state = lifespan_state(ctx)
+        return round_view(current_round(state), variant, state.history)
+
+    # The answer's model (and so its schema) depends on the variant: see round_view.py.
+    get_round.__annotations__["return"] = view_model(variant)
+    tool(annotations=READ_ONLY)(get_round)
 
     @tool(annotations=READ_ONLY)
     async def list_rounds(ctx: Context, limit: Limit = 50, cursor: Cursor = None) -> RoundsPage:
-        """One summary per past round, oldest first: mode, decision, the best score and its file, commit,
-        branch, budget counts, candidate and failure counts, host events. Paginated."""
+        """One summary per past round, oldest first: mode, decision, best score and file, commit, branch,
+        budget counts, failures, host events. Paginated."""
         with refusals():
             chunk, meta = page(lifespan_state(ctx).history.observations(), limit, cursor)
         return RoundsPage(rounds=[summarise(o) for o in chunk], **meta)
@@ -219,9 +229,11 @@ def register(server: MCPServer, variant: Variant) -> None:
         limit: Limit = 50,
         cursor: Cursor = None,
     ) -> CandidatesPage:
-        """Candidates across every round, filtered by round, minimum score or failure, sorted by score or
-        round, with only the columns asked for (metrics and terms are large: ask for them when needed).
-        Unscored candidates come last when sorting by score. Paginated."""
+        """Candidates across rounds, filtered (round, min_score, failure) and sorted (score or round), with
+        only the `fields` asked for. Paginated.
+
+        Metrics and curve names are large: ask for them when needed. Unscored candidates come last when
+        sorting by score."""
         chosen = list(dict.fromkeys(fields or DEFAULT_CANDIDATE_FIELDS))
         history = lifespan_state(ctx).history
         with refusals():
@@ -244,8 +256,8 @@ def register(server: MCPServer, variant: Variant) -> None:
 
     @tool(annotations=READ_ONLY)
     async def get_candidate(ctx: Context, file: CandidateFile) -> CandidateDetail:
-        """One candidate's code (as committed) and its full record: score, failure, metrics, the names
-        of its curves, training log tail. Curves themselves come from get_curves."""
+        """One candidate's committed code and record: score, failure, metrics, curve names and point counts,
+        training log tail. Curves come from get_curves."""
         state = lifespan_state(ctx)
         row = find_candidate(state, file)
         record, observation = row.record, row.observation
@@ -283,8 +295,8 @@ def register(server: MCPServer, variant: Variant) -> None:
         ] = None,
         max_points: Annotated[int, Field(ge=2, le=10_000, description="Most points per curve.")] = 100,
     ) -> Curves:
-        """A candidate's per-term training curves (gpt_reward, rew_<term>, and the acceptance metric per
-        checkpoint), each evenly downsampled to max_points, first and last points kept."""
+        """A candidate's training curves (gpt_reward, rew_<term>, the metric per checkpoint), each downsampled
+        to max_points, both ends kept."""
         with refusals():
             guard.check_max_points(max_points)
         record = find_candidate(lifespan_state(ctx), file).record
@@ -304,8 +316,9 @@ def register(server: MCPServer, variant: Variant) -> None:
 
     @tool(annotations=READ_ONLY)
     async def get_traceback(ctx: Context, file: CandidateFile) -> TracebackView:
-        """Why a candidate failed: the named failure, its message, the candidate's own traceback and
-        the training log tail. Fix a crash before judging the idea behind it."""
+        """Why a candidate failed: the named failure, its message, its own traceback, the training log tail.
+
+        Fix a crash before judging the idea behind it."""
         record = find_candidate(lifespan_state(ctx), file).record
         error = record.error
         return TracebackView(
@@ -328,10 +341,11 @@ def register(server: MCPServer, variant: Variant) -> None:
         ] = None,
         max_steps: Annotated[int, Field(ge=2, le=10_000, description="Most steps per episode.")] = 200,
     ) -> TrajectoriesView:
-        """What a trained candidate's policy does, step by step: a few episodes of its best checkpoint
-        from training-distribution resets (never the held-out evaluation episodes), with the named
-        state and the action at each step, evenly downsampled to max_steps. Compare two candidates on
-        the same seed to see where their behaviours part."""
+        """A trained candidate's policy step by step: the named state and action of a few
+        training-distribution episodes of its best checkpoint, downsampled to max_steps.
+
+        Never the held-out evaluation episodes. Compare two candidates on the same seed to see where their
+        behaviours part."""
         with refusals():
             guard.check_max_points(max_steps)
         record = find_candidate(lifespan_state(ctx), file).record

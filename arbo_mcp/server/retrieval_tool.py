@@ -45,13 +45,11 @@ FORMULAS = {
 }
 
 _DESCRIPTIONS = {
-    "embed": "The k past observations (candidates of earlier rounds, with their code, score, curves and "
-    "failure) whose code and analysis read most like `query`: words or code, such as 'distance penalty "
-    "with a success bonus'. This is the only way to see past results in this run. ",
-    "ga": "The k past observations (candidates of earlier rounds, with their code, score, curves and "
-    "failure) ranked by recency, importance (score) and relevance to `query`, summed: words or code, "
-    "such as 'distance penalty with a success bonus'; an empty query ranks by recency and score alone. "
-    "This is the only way to see past results in this run. ",
+    "embed": "The k past candidates (code, score, curves, failure, their round's analysis) whose code and "
+    "analysis read most like `query`, words or code: the only way to see past results in this run.\n\n",
+    "ga": "The k past candidates (code, score, curves, failure, their round's analysis) ranked by recency, "
+    "score and relevance to `query` (words or code; empty ranks by recency and score): the only way to see "
+    "past results in this run.\n\n",
 }
 
 

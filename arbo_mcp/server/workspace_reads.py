@@ -31,9 +31,9 @@ from arbo_mcp.server.state import lifespan_state
 from arbo_mcp.workspace.variants import Variant
 
 _LINEAGE_WITHOUT_SCORES = (
-    "The search tree: every branch and its head, and every commit on a branch (oldest first) with its "
-    "parents, the branches it heads, the files it changed and the round its subject names. Scores are "
-    "not shown in this run's history variant: `candidates` is always empty. Paginated by commit."
+    "The search tree: branches and their heads; every commit (oldest first) with its parents, the branches "
+    "it heads and the round its subject names. This run's history shows no scores: `candidates` is "
+    "always empty. Paginated."
 )
 _ROUND_SUBJECT = re.compile(r"Round ([1-9][0-9]{0,5}):")
 
@@ -54,9 +54,10 @@ def register(server: MCPServer, variant: Variant) -> None:
             int | None, Field(ge=1, description="Last line (inclusive); default the end.")
         ] = None,
     ) -> FileSlice:
-        """Any text file of the workspace, whole or a range of lines (at most 2,000 lines or 256 KB per
-        call; `truncated` says when to ask for more; a single line over 256 KB comes back cut, and
-        `line_cut` says so). Start with env.py."""
+        """A workspace text file, whole or a line range: at most 2,000 lines or 256 KB a call (`truncated`
+        says to ask again from end_line + 1). Start with env.py.
+
+        A single line over 256 KB comes back cut, and `line_cut` says so."""
         state = lifespan_state(ctx)
 
         def read() -> tuple[Any, files.Slice]:
@@ -85,9 +86,11 @@ def register(server: MCPServer, variant: Variant) -> None:
         limit: Limit = 100,
         cursor: Cursor = None,
     ) -> SearchResult:
-        """Lines matching a regular expression in the workspace's text files (.git excluded, symbolic
-        links not followed, at most 16 MB scanned and 10,000 matches per call). A search that takes
-        more than 3 s is stopped and refused: make the pattern more specific. Paginated by match."""
+        """Lines matching a Python regex in the workspace's text files. Paginated; a search past 3 s is
+        refused: make the pattern more specific.
+
+        .git is excluded and symbolic links are not followed; at most 16 MB are scanned and 10,000 matches
+        kept per call."""
         state = lifespan_state(ctx)
 
         with refusals():
@@ -110,9 +113,8 @@ def register(server: MCPServer, variant: Variant) -> None:
 
     @tool(annotations=READ_ONLY, description=None if variant.history_tools else _LINEAGE_WITHOUT_SCORES)
     async def get_lineage(ctx: Context, limit: Limit = 200, cursor: Cursor = None) -> LineageView:
-        """The search tree: every branch and its head, and every commit on a branch (oldest first) with
-        its parents, the branches it heads, the round it records and the candidates trained from it with
-        their scores. Paginated by commit."""
+        """The search tree: branches and their heads; every commit (oldest first) with its parents, the
+        branches it heads, its round and the scores of the candidates trained from it. Paginated."""
         state = lifespan_state(ctx)
         with refusals(), state.repo() as repo:
             lineage = repo.lineage()
@@ -159,8 +161,10 @@ def register(server: MCPServer, variant: Variant) -> None:
         limit: Limit = 200,
         cursor: Cursor = None,
     ) -> FileList:
-        """The workspace's files below `under`, sorted by path, with their sizes, committed or not (.git,
-        host/ and symbolic links left out; at most 20,000 entries walked). Paginated."""
+        """The workspace's files below `under` with their sizes, committed or not, optionally filtered by a
+        glob. Paginated.
+
+        Sorted by path; .git, host/ and symbolic links are left out, and at most 20,000 entries are walked."""
         state = lifespan_state(ctx)
 
         def walk() -> files.Listing:
@@ -190,9 +194,11 @@ def register(server: MCPServer, variant: Variant) -> None:
         ] = None,
         path: Annotated[str | None, Field(description="Limit the diff to this workspace path.")] = None,
     ) -> DiffView:
-        """A unified diff between two versions (HEAD, branches or commits), or between one version and
-        the working tree, uncommitted and new files included: diff() alone shows this round's work
-        against the branch head. Optionally one path only. Cut at 200 KB; refused past 5 s."""
+        """A unified diff between two versions, or between one and the working tree (new files included):
+        diff() alone shows this round's uncommitted work against HEAD.
+
+        Versions are HEAD, main, explore/<name> or a commit hash; `path` limits it to one path. Cut at 200 KB;
+        refused past 5 s."""
         state = lifespan_state(ctx)
         with refusals():
             free = not variant.branch_discipline

@@ -83,8 +83,8 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
             str, Field(description="'main', or 'explore/<name>' (created from the bootstrap commit if new).")
         ],
     ) -> CheckoutResult:
-        """Switch to main (exploit rounds), or to explore/<name> (explore rounds): a new explore branch
-        is created from the bootstrap commit, not from main. Uncommitted files are carried along."""
+        """Switch to main (exploit) or explore/<name> (explore; a new one starts at the bootstrap commit, not
+        main). Uncommitted files come along."""
 
         def switch(repo: WorkspaceRepo) -> CheckoutResult:
             name = guard.check_branch(branch)
@@ -102,8 +102,8 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
         ctx: Context,
         branch: Annotated[str, Field(description="Any branch name, e.g. 'main' or 'try/bonus'.")],
     ) -> CheckoutResult:
-        """Switch to a branch, creating it from the current commit if it does not exist. Uncommitted
-        files are carried along. Any plain branch name will do: this run has no branch rules."""
+        """Switch to any branch, creating it from the current commit if new (this run has no branch rules).
+        Uncommitted files come along."""
 
         def switch(repo: WorkspaceRepo) -> CheckoutResult:
             created = repo.switch_any(guard.check_any_branch(branch))
@@ -116,8 +116,8 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
         ctx: Context,
         branch: Annotated[str, Field(description="The explore/<name> branch to fold into main.")],
     ) -> MergeResult:
-        """Fold an explore branch into main with a merge commit (check out main first). A conflict in
-        analysis.md takes the branch's version; any other conflict aborts the merge and says where."""
+        """Fold an explore branch into main (check out main first). A conflict in analysis.md takes the
+        branch's version; any other aborts and says where."""
 
         def fold(repo: WorkspaceRepo) -> MergeResult:
             name = guard.check_branch(branch)
@@ -130,8 +130,8 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
         ctx: Context,
         branch: Annotated[str, Field(description="The branch to fold into the checked-out one.")],
     ) -> MergeResult:
-        """Fold any branch into the checked-out one with a merge commit. A conflict in analysis.md takes
-        the merged branch's version; any other conflict aborts the merge and says where."""
+        """Fold any branch into the checked-out one. A conflict in analysis.md takes the merged branch's
+        version; any other aborts and says where."""
 
         def fold(repo: WorkspaceRepo) -> MergeResult:
             name = guard.check_any_branch(branch)
@@ -149,11 +149,12 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
             str, Field(description="The whole Python file, defining compute_reward(state, action).")
         ],
     ) -> WriteResult:
-        """Write this round's candidate reward<index>.py (replacing an earlier version). It is checked
-        at once, without running it: valid Python, a top-level `def compute_reward` that accepts the
-        oracle's call compute_reward(state, action) (any extra parameter needs a default), and no constant
-        key of `state` that env.py does not document. A refused file costs no sample: fix it and write it
-        again."""
+        """Write this round's reward<index>.py (replacing it). Checked at once without running: valid Python,
+        a top-level def compute_reward(state, action), no state key env.py does not document. A refused
+        file costs nothing.
+
+        An extra parameter of compute_reward needs a default; a key the code computes at run time is not
+        judged."""
         state = lifespan_state(ctx)
         async with state.write_lock:
             round_state = proposing_round(state)
@@ -173,8 +174,8 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
             str, Field(description="The whole of analysis.md: evidence, one hypothesis per candidate.")
         ],
     ) -> WriteResult:
-        """Overwrite analysis.md, your belief for this round: the evidence you used and one hypothesis
-        per candidate (what it changes, what you expect in the metric and its terms)."""
+        """Overwrite analysis.md, this round's belief: the evidence used and one hypothesis per candidate
+        (what it changes, what you expect of the metric and the terms)."""
         state = lifespan_state(ctx)
         async with state.write_lock:
             round_state = proposing_round(state)
@@ -193,16 +194,16 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
             str, Field(max_length=500, description="One line saying what this round tries.")
         ] = "candidates and analysis",
     ) -> CommitResult:
-        """Make the round's one commit: this round's candidate folder and analysis.md, on the current
-        branch, then hand the round to the host for evaluation. Exactly one per round; nothing is scored
-        before it, and nothing can be changed after it."""
+        """The round's one commit: its candidate folder and analysis.md on the current branch, handed to the
+        host for evaluation. Nothing is scored before it or changed after it."""
         return await hand_over(lifespan_state(ctx), message.strip() or "candidates", variant)
 
     @tool(annotations=WRITE, name="commit_round", when=not variant.belief)
     async def commit_round_without_notes(ctx: Context) -> CommitResult:
-        """Make the round's one commit: this round's candidate folder, on the current branch, then hand
-        the round to the host for evaluation. Exactly one per round; nothing is scored before it, and
-        nothing can be changed after it. (This run keeps no notes: the commit message is fixed.)"""
+        """The round's one commit: its candidate folder on the current branch, handed to the host for
+        evaluation. Nothing is scored before it or changed after it.
+
+        This run keeps no notes: the commit message is fixed."""
         return await hand_over(lifespan_state(ctx), "candidates", variant)
 
     @tool(annotations=WAIT)
@@ -218,20 +219,24 @@ def register(server: MCPServer, variant: Variant, state_fields: Collection[str] 
             float, Field(gt=0, le=3600, description="Longest wait, in seconds.")
         ] = 600,
     ) -> WaitResult:
-        """Block until the host publishes a round later than `after_round` (or ends the run), or until
-        the timeout. Use it after commit_round when your session lasts across rounds, passing the round
-        you committed so a round published in between is not missed; then start again with get_round."""
+        """Block until a round later than `after_round` is published (or the run ends), or the timeout. After
+        commit_round in a session, pass the round you committed; then call get_round."""
         state = lifespan_state(ctx)
         timeout = min(timeout_seconds, state.settings.max_wait_seconds)
         started = time.monotonic()
         latest = _maybe_round(state)
         start_round = after_round if after_round is not None else (latest.round if latest is not None else 0)
         while True:
-            if latest is not None and (latest.round > start_round or latest.state == "done"):
-                return WaitResult(advanced=True, waited_seconds=time.monotonic() - started, round=latest)
+            advanced = latest is not None and (latest.round > start_round or latest.state == "done")
             remaining = timeout - (time.monotonic() - started)
-            if remaining <= 0:
-                return WaitResult(advanced=False, waited_seconds=time.monotonic() - started, round=latest)
+            if advanced or remaining <= 0:
+                return WaitResult(
+                    advanced=advanced,
+                    waited_seconds=time.monotonic() - started,
+                    round=latest.round if latest is not None else None,
+                    state=latest.state if latest is not None else None,
+                    finished=latest is not None and latest.state == "done",
+                )
             await anyio.sleep(min(state.settings.poll_seconds, remaining))
             latest = _maybe_round(state) or latest
 

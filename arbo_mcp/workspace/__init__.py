@@ -31,6 +31,7 @@ from arbo_mcp.workspace.layout import RunLayout, read_round, write_round
 from arbo_mcp.workspace.observations import GENESIS, ObservationLog, line_hash, read_observations
 from arbo_mcp.workspace.records import (
     CandidateError,
+    CandidateProgress,
     CandidateRecord,
     Decision,
     EventKind,
@@ -65,6 +66,7 @@ __all__ = [
     "BranchError",
     "BranchInfo",
     "CandidateError",
+    "CandidateProgress",
     "CandidateRecord",
     "ChainBrokenError",
     "CommitInfo",

@@ -267,6 +267,16 @@ class Incumbent(BaseModel):
     commit: str = Field(pattern=_SHA, description="The commit that holds it.")
 
 
+class CandidateProgress(BaseModel):
+    """How far one candidate's training has come while its round evaluates."""
+
+    model_config = _RECORD
+
+    file: str = Field(description="The candidate's workspace path.")
+    done: int = Field(ge=0, description="Timesteps trained so far.")
+    total: int = Field(ge=1, description="Timesteps it trains in all.")
+
+
 class RoundState(BaseModel):
     """`.arbo/round.json`: the round the host has published, written only by the host."""
 
@@ -304,7 +314,13 @@ class RoundState(BaseModel):
         None,
         description="Under the history `no-observations` only: the previous round's observation line "
         "(curves cut to a few points, logs to their tails), the one past round the agent may read. "
-        "None in every other history, and before round 2.",
+        "None in every other history (whose server summarises the last round from the log), and before "
+        "round 2.",
+    )
+    progress: list[CandidateProgress] = Field(
+        default_factory=list,
+        description="While the round evaluates: each candidate's training so far, rewritten by the host "
+        "every few seconds; empty otherwise.",
     )
 
     @model_validator(mode="after")

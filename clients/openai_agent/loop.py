@@ -208,7 +208,7 @@ async def _next_round(mcp: Client, committed: int | None, wait_seconds: float) -
         )
         waited = result.structured_content or {}
         if waited.get("advanced"):
-            return waited.get("round")
+            return (await mcp.call_tool("get_round", {})).structured_content
 
 
 class _Conversation:

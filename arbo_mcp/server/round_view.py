@@ -1,0 +1,126 @@
+"""What `get_round` (and the resource `arbo://round/current`) answer: the published round with a sense of
+time: how much budget is left, how far this round's training has come, whether the run is over, and the
+last round where the run's history allows it.
+
+round.json is the host's record; the view adds what follows from it (`rounds_left`, `samples_left`,
+`finished`) and, under the histories that serve the observation log, a summary of the log's last line.
+Its `last_round` field depends on the variant, and so does the model: the full line under
+`no-observations` (the one past round that history shows), a summary under `full` and `no-belief`, and
+no field at all under the retrieval histories, whose observations come only through `retrieve_history`.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from arbo_mcp.server.history import HistoryIndex
+from arbo_mcp.workspace import (
+    CandidateProgress,
+    Decision,
+    FailureKind,
+    Incumbent,
+    Mode,
+    Observation,
+    RoundState,
+    RoundStateName,
+)
+from arbo_mcp.workspace.variants import Variant
+
+__all__ = ["RoundView", "round_view", "view_model"]
+
+
+class RoundView(BaseModel):
+    """The published round: mode, steering, state, budget used and left, incumbent, training progress."""
+
+    round: int
+    mode: Mode = Field(description="explore, exploit, or none (no steering).")
+    state: RoundStateName = Field(
+        description="proposing (write and commit), evaluating (the host trains), done (run over)."
+    )
+    finished: bool = Field(description="True once the run is over: no round follows.")
+    steering_prompt: str = Field(description="This round's steering prompt; empty without steering.")
+    candidate_dir: str = Field(description="This round's candidate folder.")
+    n_max: int = Field(description="Most candidate files this round may hold.")
+    samples_used: int = Field(description="Samples spent before this round.")
+    samples_max: int
+    samples_left: int = Field(description="Samples not spent yet, this round's included.")
+    attempts_used: int = Field(description="Rounds spent before this round.")
+    attempts_max: int
+    rounds_left: int = Field(description="Rounds still to play, this one included; 0 once finished.")
+    bootstrap_sha: str = Field(description="The bootstrap commit; explore branches start here.")
+    incumbent: Incumbent | None = Field(description="Best candidate so far (file, score, commit); None yet.")
+    deadline: datetime | None = Field(description="When the host stops waiting for this round's commit.")
+    progress: list[CandidateProgress] = Field(
+        description="While evaluating: timesteps trained so far per candidate, every few seconds."
+    )
+
+
+class CandidateLine(BaseModel):
+    """One candidate of the last round."""
+
+    file: str
+    score: float | None
+    failure: FailureKind | None
+
+
+class LastRound(BaseModel):
+    """The last recorded round, summarised; the history tools have the rest."""
+
+    round: int
+    mode: Mode
+    decision: Decision
+    best_score: float | None
+    candidates: list[CandidateLine]
+
+
+class RoundViewWithSummary(RoundView):
+    last_round: LastRound | None = Field(description="The last recorded round; None before round 2.")
+
+
+class RoundViewWithLine(RoundView):
+    last_round: dict[str, Any] | None = Field(
+        description="The previous round's observation line, curves cut to a few points and logs to their "
+        "tails (fields as in the prompt); None before round 2."
+    )
+
+
+def view_model(variant: Variant) -> type[RoundView]:
+    """The model `get_round` answers with under `variant`."""
+    if variant.bounded_context:
+        return RoundViewWithLine
+    if variant.history_tools:
+        return RoundViewWithSummary
+    return RoundView
+
+
+def round_view(state: RoundState, variant: Variant, history: HistoryIndex) -> RoundView:
+    """`state` as the agent reads it under `variant`, the log's last line summarised where it is served."""
+    finished = state.state == "done"
+    samples_left = state.samples_max - state.samples_used
+    rounds_left = 0 if finished else max(0, min(state.attempts_max - state.attempts_used, samples_left))
+    fields = state.model_dump(exclude={"last_round"})
+    fields |= {"finished": finished, "samples_left": samples_left, "rounds_left": rounds_left}
+    model = view_model(variant)
+    if model is RoundViewWithLine:
+        line = state.last_round
+        fields["last_round"] = line.model_dump(mode="json") if line is not None else None
+    elif model is RoundViewWithSummary:
+        observations = history.observations()
+        fields["last_round"] = _summary(observations[-1]) if observations else None
+    return model(**fields)
+
+
+def _summary(o: Observation) -> LastRound:
+    return LastRound(
+        round=o.round,
+        mode=o.mode,
+        decision=o.decision,
+        best_score=o.reward,
+        candidates=[
+            CandidateLine(file=c.file, score=c.score, failure=c.error.kind if c.error else None)
+            for c in o.raw.candidates
+        ],
+    )
