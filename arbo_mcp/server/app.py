@@ -17,6 +17,7 @@ from mcp.server.subscriptions import InMemorySubscriptionBus
 from mcp.shared.exceptions import MCPError
 
 from arbo_mcp.server import reads, retrieval_tool, workspace_reads, writes
+from arbo_mcp.server.answer_cap import AnswerCap
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
 from arbo_mcp.server.round_view import round_view
@@ -109,6 +110,7 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
     retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
     compact_tools(server)
     server.middleware.append(CallCheck(server))
+    server.middleware.append(AnswerCap())
     _register_resources(server, layout, history, variant)
     _register_prompt(server, layout, variant)
     _register_legacy_subscriptions(server, variant)

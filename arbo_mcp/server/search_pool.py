@@ -7,8 +7,10 @@ server waits for its answer off the event loop for at most `SEARCH_SECONDS`, and
 The CPU it was burning stops at once, and no session waits on another's search.
 
 Workers are reused (a search costs a round trip of a few hundred microseconds, not a ~50 ms start) and
-at most `size` run at once; a flood of searches queues for them. A killed worker is replaced by the
-next search that needs one. The pool belongs to the server's lifespan, which closes it.
+at most `size` run at once. They are shared fairly between the server's sessions (`fair_slots.py`): a
+session that floods the pool waits behind its own searches, and another session's search takes the
+next free worker, within one search's deadline. A killed worker is replaced by the next search that
+needs one. The pool belongs to the server's lifespan, which closes it.
 """
 
 from __future__ import annotations
@@ -18,12 +20,14 @@ import json
 import re
 import subprocess
 import sys
+from collections.abc import Hashable
 from pathlib import Path
 
 import anyio
 from anyio.abc import Process
 from anyio.streams.buffered import BufferedByteReceiveStream
 
+from arbo_mcp.server.fair_slots import FairSlots
 from arbo_mcp.server.guard import GuardError
 from arbo_mcp.server.search_worker import MAX_HIT_CHARS, MAX_HITS, Hit, Scan
 
@@ -53,14 +57,20 @@ class SearchWorkers:
 
     def __init__(self, size: int = WORKERS, seconds: float = SEARCH_SECONDS):
         self.seconds = seconds
-        self._slots = anyio.CapacityLimiter(size)
+        self.slots = FairSlots(size)
         self._idle: list[_Worker] = []
 
     async def search(
-        self, root: Path, under: Path, pattern: re.Pattern[str], withheld: frozenset[str] = frozenset()
+        self,
+        root: Path,
+        under: Path,
+        pattern: re.Pattern[str],
+        withheld: frozenset[str] = frozenset(),
+        owner: Hashable = None,
     ) -> Scan:
         """Every line matching `pattern` below `under` (see `search_worker.search`; `withheld` names top-level
-        entries it skips), or a refusal past the deadline."""
+        entries it skips), or a refusal past the deadline. `owner` (the session) waits behind its own
+        searches first."""
         job = {
             "root": str(root),
             "under": str(under),
@@ -68,7 +78,7 @@ class SearchWorkers:
             "flags": pattern.flags,
             "withheld": sorted(withheld),
         }
-        async with self._slots:
+        async with self.slots.slot(owner):
             worker = self._idle.pop() if self._idle else await self._start()
             reached: list[str] = []
             reply = None

@@ -13,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -134,6 +134,16 @@ def _stamp(path: Path) -> tuple[int, int, int] | None:
 def _connection_key(session: ServerSession) -> int:
     # A ServerSession is built per request; the connection behind it is what a subscription belongs to.
     return id(getattr(session, "_connection", session))
+
+
+def session_key(ctx: Any) -> Hashable:
+    """Which client session a tool call of the SDK `Context` comes from, for sharing the search workers
+    fairly between sessions: the transport's session id (2025-11-25 streamable HTTP), else the
+    connection (stdio, where one server process serves one client). A 2026-07-28 client over HTTP is
+    stateless: each request is a connection of its own, so its searches wait in arrival order."""
+    connection = getattr(ctx.request_context.session, "_connection", None)
+    session_id = getattr(connection, "session_id", None)
+    return ("session", session_id) if session_id else _connection_key(ctx.request_context.session)
 
 
 @contextlib.asynccontextmanager

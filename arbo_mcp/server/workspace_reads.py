@@ -27,7 +27,7 @@ from arbo_mcp.server.models import (
 )
 from arbo_mcp.server.offer import tool_registrar
 from arbo_mcp.server.reads import READ_ONLY, Cursor, Limit, off_the_loop, page, refusals, withheld
-from arbo_mcp.server.state import lifespan_state
+from arbo_mcp.server.state import lifespan_state, session_key
 from arbo_mcp.workspace.variants import Variant
 
 _LINEAGE_WITHOUT_SCORES = (
@@ -100,7 +100,9 @@ def register(server: MCPServer, variant: Variant) -> None:
                 raise guard.GuardError(
                     f"search_files searches a folder or file that exists; {under[:60]!r} does not."
                 )
-            scan = await state.searches.search(state.workspace.resolve(), target, compiled, frozenset(hidden))
+            scan = await state.searches.search(
+                state.workspace.resolve(), target, compiled, frozenset(hidden), owner=session_key(ctx)
+            )
         with refusals():
             chunk, meta = page(scan.hits, limit, cursor)
         return SearchResult(
