@@ -3,16 +3,20 @@
     python scripts/mcp_server_doc.py            # rewrite docs/mcp-server.md
     python scripts/mcp_server_doc.py --check    # exit 1 if the committed page is stale
 
-Everything below "Tools" comes from what `build_server` answers to tools/list, resources/list,
-resources/templates/list and prompts/list (the descriptions, the input and output JSON schemas, the
-annotations) for the default variant, the full method; the table "Under the ablation switches" compares
-what the server of every other variant answers with it. The rest of the text is this script's.
-tests/test_docs.py runs the check.
+Everything below "Tools" comes from the server `build_server` makes for the default variant, the full
+method: what it answers to tools/list, resources/list, resources/templates/list and prompts/list (the
+advertised one-paragraph descriptions, the input schemas, the annotations), each tool's whole manual
+(its docstring) and the full schema of its answer's model, field descriptions included (tools/list
+advertises an answer's shape only: server/schemas.py). The table "Under the ablation switches"
+compares what the server of every other variant answers with it; "Sizes" is the record of
+benchmarks/mcp_sizes.py. The rest of the text is this script's. tests/test_docs.py runs the check.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
+import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,6 +28,7 @@ from arbo_mcp.workspace.variants import HISTORIES, SCHEDULES, Variant
 
 ROOT = Path(__file__).resolve().parent.parent
 PAGE = ROOT / "docs" / "mcp-server.md"
+SIZES = ROOT / "benchmarks" / "results" / "mcp_sizes.json"
 
 INTRO = """\
 # The MCP server
@@ -58,6 +63,23 @@ arbo serve --run runs/<run-id> --http 127.0.0.1:8765   # streamable HTTP at /mcp
   (never pydantic's report, never "Internal server error"). Other unknown arguments are ignored, as
   clients add their own (Gemini CLI adds `wait_for_previous` to every tool). Refusals are tool errors
   the agent reads; they cost nothing.
+- **Candidates checked before they cost anything**: `write_candidate` applies the reward contract
+  (`arbo_mcp/workspace/reward_contract.py`) without running the code, including every constant key it
+  reads from `state` against the fields env.py documents (`state["lane_queu"]` is refused with "did
+  you mean 'lane_queue'?"). The server learns the fields from `.arbo/task.json`, which the host writes
+  from the task spec; it never imports a task.
+- **The task shapes the surface**: a task that records no trajectories (traffic, scored on its
+  training episodes) is not offered `get_trajectories`, and no text mentions it.
+- **Answers are capped**: a tool answer (structured content and its text form together) or a resource
+  over 1 MB is refused with the arguments that make it smaller (`arbo_mcp/server/answer_cap.py`).
+- **Searches are shared fairly**: `search_files` runs in two worker processes, each search killed at
+  3 s; a freed worker goes to the waiting session that holds the fewest, so one session's flood of
+  searches delays another session's search by at most one search's deadline. Sessions are the
+  transport's (stdio; 2025-11-25 HTTP session ids): a 2026-07-28 HTTP client is stateless, and its
+  requests wait in arrival order.
+- **Small answers**: `tools/list` advertises each tool's first paragraph and the shape of its answer;
+  the whole manual and every field's meaning are on this page. A tool's text form is its structured
+  content as compact JSON ([sizes](#sizes)).
 
 ## Names
 
@@ -117,9 +139,12 @@ def _type(schema: dict[str, Any], defs: dict[str, Any]) -> str:
             )
     if "maxLength" in schema:
         bounds.append(f"≤ {schema['maxLength']:,} characters")
-    return {"integer": "int", "number": "float", "string": "str", "boolean": "bool", "null": "null"}.get(
-        kind, kind
-    ) + (f" ({', '.join(bounds)})" if bounds else "")
+    names = {"integer": "int", "number": "float", "string": "str", "boolean": "bool", "null": "null"}
+    kinds = kind if isinstance(kind, list) else [kind]
+    text = " or ".join(names.get(k, k) for k in kinds)
+    if "enum" in schema:  # a compacted optional enum: its values, null among them
+        text = " \\| ".join(f"`{v!r}`".replace("'", '"').replace("`None`", "`null`") for v in schema["enum"])
+    return text + (f" ({', '.join(bounds)})" if bounds else "")
 
 
 def _cell(text: str | None) -> str:
@@ -170,9 +195,12 @@ def _served(variant: Variant):
 
 
 async def _offer(variant: Variant) -> tuple[dict[str, str], set[str]]:
-    # A variant's tools (name: description) and resources (URIs and URI templates).
+    # A variant's tools (name: description and answer shape) and resources (URIs and URI templates).
     server = _served(variant)
-    tools = {t.name: " ".join(t.description.split()) for t in await server.list_tools()}
+    tools = {
+        t.name: " ".join(t.description.split()) + json.dumps(t.output_schema, sort_keys=True)
+        for t in await server.list_tools()
+    }
     resources = {str(r.uri) for r in await server.list_resources()}
     resources |= {t.uri_template for t in await server.list_resource_templates()}
     return tools, resources
@@ -200,10 +228,57 @@ async def _variants() -> list[str]:
     return [
         *lines,
         "",
-        "The prompt `reward_design` is served under every switch; its text names only what the variant "
-        "serves. What each switch withholds, and why, is in [ablations](ablations.md#what-the-server-serves).",
+        "A tool changes when its description or the shape of its answer does (`get_round`'s `last_round` "
+        "follows the history). The prompt `reward_design` is served under every switch; its text names only "
+        "what the variant serves. What each switch withholds, and why, is in "
+        "[ablations](ablations.md#what-the-server-serves). Besides the switches, the task: one that records "
+        "no trajectories (the traffic tasks) is not offered `get_trajectories`.",
         "",
     ]
+
+
+def _manual(server, name: str) -> str:
+    """A tool's whole manual: the docstring of the function the server registered."""
+    return " ".join((inspect.getdoc(server._tool_manager.get_tool(name).fn) or "").split())
+
+
+def _answer_schema(server, name: str) -> dict[str, Any]:
+    """The full schema of a tool's answer, field descriptions included (tools/list advertises its shape)."""
+    metadata = server._tool_manager.get_tool(name).fn_metadata
+    return metadata.output_model.model_json_schema()
+
+
+def _sizes() -> list[str]:
+    """The size benchmark's record, before and after, as a table."""
+    record = json.loads(SIZES.read_text())
+    before, after = record["before"], record["after"]
+    lines = [
+        "## Sizes",
+        "",
+        "Bytes of each JSON-RPC answer the server writes on stdio (a tool's structured content and its text "
+        "form together, as a client receives them), for a run of "
+        f"{after['rounds']} recorded Reacher rounds of {after['candidates']} candidates and the next round "
+        "proposing with one uncommitted candidate (`python benchmarks/mcp_sizes.py`; the before column is "
+        f"the same script run on {before['code']}, measured {before['measured']}; after: {after['code']}, "
+        f"{after['measured']}). `tools/list` is what every fresh agent reads before its first call.",
+        "",
+        "| what | before (bytes) | after (bytes) | after / before |",
+        "|---|---:|---:|---:|",
+    ]
+    for label in dict.fromkeys([*before["sizes"], *after["sizes"]]):
+        old, new = before["sizes"].get(label), after["sizes"].get(label)
+        ratio = f"{new / old:.2f}" if old and new else ""
+        cells = [f"{v:,}" if v is not None else "n/a" for v in (old, new)]
+        lines.append(f"| {_cell(label)} | {cells[0]} | {cells[1]} | {ratio} |")
+    lines += [
+        "",
+        "n/a before: the tool did not exist (`list_files`) or refused the call (`diff` against `HEAD`). "
+        "What grew is what the agent was missing: TASK.md (and the prompt that holds it) now says how a "
+        "reward is trained, the world's numbers and the seed noise; `get_round` carries the budget left, "
+        "the training progress and the last round.",
+        "",
+    ]
+    return lines
 
 
 async def _render() -> str:
@@ -222,16 +297,17 @@ async def _render() -> str:
             "",
             f"*{_hints(tool.annotations)}*",
             "",
-            " ".join(tool.description.split()),
+            _manual(server, tool.name),
             "",
         ]
         out += [*_arguments(tool.input_schema), ""]
         if tool.output_schema:
-            defs = tool.output_schema.get("$defs", {})
+            answer = _answer_schema(server, tool.name)
+            defs = answer.get("$defs", {})
             defs_seen |= defs
-            title = tool.output_schema.get("title", "result")
-            out += [f"Returns `{title}`: {_cell(tool.output_schema.get('description'))}", ""]
-            out += [*_fields(tool.output_schema, defs), ""]
+            title = answer.get("title", "result")
+            out += [f"Returns `{title}`: {_cell(answer.get('description'))}", ""]
+            out += [*_fields(answer, defs), ""]
     if defs_seen:
         out += ["### Types the results use", ""]
         for name in sorted(defs_seen):
@@ -252,6 +328,7 @@ async def _render() -> str:
     for prompt in await server.list_prompts():
         arguments = ", ".join(a.name for a in prompt.arguments or []) or "none"
         out += [f"### {prompt.name}", "", _cell(prompt.description), "", f"Arguments: {arguments}.", ""]
+    out += ["", *_sizes()]
     return "\n".join(out).rstrip() + "\n"
 
 

@@ -25,7 +25,8 @@ from typing import Any
 from chat_server import designer
 from standin_http import StandInHandler, StandInServer, arguments, serve
 
-CRASH = 'def compute_reward(state, action):\n    return float(state["no_such_field"]), {}\n'
+# The key is computed, so write_candidate's static check lets it through: it crashes in training.
+CRASH = 'def compute_reward(state, action):\n    key = "no_such_field"\n    return float(state[key]), {}\n'
 WEIGHTS = [(1.0, 0.05, 0.5, 0.1), (2.0, 0.1, 1.0, 0.05), (0.5, 0.01, 2.0, 0.2), (1.5, 0.2, 0.0, 0.1)]
 
 

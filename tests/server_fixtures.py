@@ -32,7 +32,7 @@ from arbo_mcp.workspace.prompts import render_task_prompt, steering_prompt
 
 ENV_PY = '''"""A toy task: reach the target.
 
-State: fingertip_pos (2,), target_pos (2,), in metres.
+State: fingertip_pos (2,), fingertip_vel (2,), target_pos (2,), in metres (and per second).
 """
 
 
@@ -116,7 +116,7 @@ def toy_facts(records_trajectories: bool = True) -> TaskFacts:
         metric_range=(0.0, 1.0),
         higher_is_better=True,
         aggregation="the mean success over evaluation episodes",
-        state_fields=("fingertip_pos", "target_pos"),
+        state_fields=("fingertip_pos", "fingertip_vel", "target_pos"),
         episode_steps=50,
         step_seconds=0.02,
         training=TrainingFacts(

@@ -203,7 +203,7 @@ async def test_write_candidate_refuses_a_misspelt_state_field_of_the_runs_task(c
     code = 'def compute_reward(state, action):\n    return -float(state["fingertip_pz"][0]), {}\n'
     refused = error_text(await client.call_tool("write_candidate", {"index": 1, "code": code}))
     assert "state has no field 'fingertip_pz'" in refused
-    assert "did you mean 'fingertip_pos'?" in refused
+    assert "did you mean 'fingertip_pos'" in refused
 
 
 @pytest.mark.anyio

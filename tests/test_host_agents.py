@@ -259,7 +259,8 @@ async def test_a_persistent_agent_over_http_plays_every_round_of_an_agent_none_r
                             "wait_for_next_round", {"after_round": 1, "timeout_seconds": 170}
                         )
                     )
-                    state = waited["round"]
+                    assert (waited["advanced"], waited["round"]) == (True, 2)
+                    state = structured(await client.call_tool("get_round", {}))
         _, err = host.communicate(timeout=200)
         assert host.returncode == 0, err
     finally:

@@ -120,7 +120,7 @@ async def test_over_http_a_client_calls_tools_and_hears_the_next_round(run, http
         waited = structured(
             await client.call_tool("wait_for_next_round", {"after_round": 3, "timeout_seconds": 5})
         )
-        assert waited["round"]["round"] == 4
+        assert (waited["advanced"], waited["round"]) == (True, 4)
 
 
 async def test_over_http_a_2025_client_is_notified_after_resources_subscribe(run, http_server):

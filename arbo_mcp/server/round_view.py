@@ -35,7 +35,7 @@ __all__ = ["RoundView", "round_view", "view_model"]
 class RoundView(BaseModel):
     """The published round: mode, steering, state, budget used and left, incumbent, training progress."""
 
-    round: int
+    round: int = Field(description="Round number, from 1.")
     mode: Mode = Field(description="explore, exploit, or none (no steering).")
     state: RoundStateName = Field(
         description="proposing (write and commit), evaluating (the host trains), done (run over)."
@@ -45,10 +45,10 @@ class RoundView(BaseModel):
     candidate_dir: str = Field(description="This round's candidate folder.")
     n_max: int = Field(description="Most candidate files this round may hold.")
     samples_used: int = Field(description="Samples spent before this round.")
-    samples_max: int
+    samples_max: int = Field(description="Sample budget of the whole run (one sample per candidate file).")
     samples_left: int = Field(description="Samples not spent yet, this round's included.")
     attempts_used: int = Field(description="Rounds spent before this round.")
-    attempts_max: int
+    attempts_max: int = Field(description="Round budget of the whole run, rounds without a commit included.")
     rounds_left: int = Field(description="Rounds still to play, this one included; 0 once finished.")
     bootstrap_sha: str = Field(description="The bootstrap commit; explore branches start here.")
     incumbent: Incumbent | None = Field(description="Best candidate so far (file, score, commit); None yet.")
@@ -61,26 +61,32 @@ class RoundView(BaseModel):
 class CandidateLine(BaseModel):
     """One candidate of the last round."""
 
-    file: str
-    score: float | None
-    failure: FailureKind | None
+    file: str = Field(description="Workspace path, e.g. iteration_003/reward2.py.")
+    score: float | None = Field(description="Acceptance score; None if it failed.")
+    failure: FailureKind | None = Field(description="The named failure, or None.")
 
 
 class LastRound(BaseModel):
     """The last recorded round, summarised; the history tools have the rest."""
 
-    round: int
-    mode: Mode
-    decision: Decision
-    best_score: float | None
-    candidates: list[CandidateLine]
+    round: int = Field(description="Its number.")
+    mode: Mode = Field(description="Its steering.")
+    decision: Decision = Field(description="accepted, rejected or no_commit.")
+    best_score: float | None = Field(description="Its best candidate's score; None if none scored.")
+    candidates: list[CandidateLine] = Field(description="Every candidate it trained, in file order.")
 
 
 class RoundViewWithSummary(RoundView):
+    """The published round (as RoundView), with the last recorded round summarised (histories full and
+    no-belief)."""
+
     last_round: LastRound | None = Field(description="The last recorded round; None before round 2.")
 
 
 class RoundViewWithLine(RoundView):
+    """The published round (as RoundView), with the previous round's observation line (history
+    no-observations)."""
+
     last_round: dict[str, Any] | None = Field(
         description="The previous round's observation line, curves cut to a few points and logs to their "
         "tails (fields as in the prompt); None before round 2."
