@@ -348,11 +348,13 @@ def imports_of(module) -> set[str]:
 
 
 def test_the_prompts_modules_import_only_the_standard_library_pydantic_and_each_other():
-    from arbo_mcp.workspace import _atomic, task_facts, task_prompt, variants
+    from arbo_mcp.workspace import _atomic, steering, task_facts, task_prompt, variants
 
     allowed = set(sys.stdlib_module_names) | {"__future__", "pydantic"}
-    ours = {f"arbo_mcp.workspace.{m}" for m in ("variants", "task_prompt", "task_facts", "_atomic")}
-    for module in (prompts, task_prompt, task_facts, _atomic):
+    ours = {
+        f"arbo_mcp.workspace.{m}" for m in ("variants", "task_prompt", "task_facts", "_atomic", "steering")
+    }
+    for module in (prompts, task_prompt, task_facts, _atomic, steering):
         imported = imports_of(module)
         assert {m.split(".")[0] for m in imported - ours} <= allowed, (module.__name__, imported - ours)
     assert {m.split(".")[0] for m in imports_of(variants)} <= allowed

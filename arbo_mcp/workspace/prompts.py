@@ -11,7 +11,7 @@ Public surface:
 - `IncumbentView`: what the prompts need to know about the incumbent (`file`, `score`, `commit`);
   `Incumbent` is a ready-made frozen implementation.
 - `render_task_prompt(facts, ...)`: the task prompt (the contents of `TASK.md`), from `task_prompt.py`.
-- `steering_prompt(mode, bootstrap_sha=..., incumbent=..., plan=...)`: the explore or exploit guidance
+- `steering_prompt(mode, bootstrap_sha=..., incumbent=..., plan=...)` (from `steering.py`): the guidance
   of one round, saying whether there is an incumbent and what the schedule will do (`schedule_plan`).
 - `render_instruction(...)`: the agent's manual for one round, with the round's state filled in.
 - `render_round_prompt(...)`: instruction, task prompt and steering prompt joined: the whole input of a
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Literal, Protocol
 
+from arbo_mcp.workspace.steering import IncumbentView, ScheduleView, schedule_plan, steering_prompt
 from arbo_mcp.workspace.task_prompt import render_task_prompt
 from arbo_mcp.workspace.variants import Variant
 
@@ -38,6 +39,7 @@ __all__ = [
     "Incumbent",
     "IncumbentView",
     "PublishedRound",
+    "ScheduleView",
     "render_instruction",
     "render_published_round",
     "render_round_prompt",
@@ -58,19 +60,6 @@ INSTRUCTION_DESCRIPTION = (
 _PART_SEPARATOR = "\n\n---\n\n"
 _FULL = Variant()
 _STOCK = Variant(schedule="none")
-
-
-class IncumbentView(Protocol):
-    """The best candidate so far, as the prompts show it."""
-
-    @property
-    def file(self) -> str: ...
-
-    @property
-    def score(self) -> float: ...
-
-    @property
-    def commit(self) -> str: ...
 
 
 @dataclass(frozen=True)
@@ -279,101 +268,6 @@ go on with the round it returns, until that round's state is `done`.
 """
 
 _DEADLINE = "- deadline: {deadline}; a round not committed by then ends with no commit\n"
-
-_BRANCH_PROTOCOL = """\
-# Search mode: {mode}
-
-You do all git work yourself through the tools `checkout`, `merge` and `commit_round`; the host never \
-touches git. `main` is the incumbent's line, where exploit rounds refine it, and every explore probe \
-lives on its own `explore/<name>` branch, started from the bootstrap commit `{bootstrap_sha}`. Every \
-round ends with exactly one commit, made by `commit_round` on a named branch, never on a detached HEAD. \
-The host accepts or rejects the round by score alone, whichever branch you chose.{situation}
-"""
-
-_NO_INCUMBENT = (
-    "No round has been accepted yet: there is no incumbent, and `main` holds no accepted candidate."
-)
-_AN_INCUMBENT = (
-    "The incumbent is `{file}` (score {score:.6g}), committed at `{commit}`; `get_lineage` shows whether "
-    "`main` contains that commit yet."
-)
-_UNSAID = object()
-
-_EXPLORE = """\
-This round explores. Propose candidates that differ in structure from what has been tried: a \
-different method, not the same method with other constants. Call `checkout` with a new branch \
-`explore/<short-name>`, naming the idea in a few lowercase words; it is created from the bootstrap \
-commit `{bootstrap_sha}`, not from `main` or an earlier probe. Then write the candidates and make the \
-round's one commit there.
-
-search_mode: explore
-"""
-
-_EXPLOIT = """\
-This round exploits. Refine the incumbent: keep its method and improve it (tune it, repair it, \
-combine it with what else worked) rather than discarding what works. Call `checkout` with `main`. If \
-the winning probe still lives on an `explore/*` branch that `main` does not contain yet (`get_lineage` \
-shows this), fold it into `main` with `merge` before you write. Then write the candidates and make the \
-round's one commit on `main`.
-
-search_mode: exploit
-"""
-
-
-class ScheduleView(Protocol):
-    """What the steering prompt says of the schedule (host.schedule.ScheduleConfig has it)."""
-
-    kind: str
-    n0: int
-    mu: int
-    nu: int
-
-
-def schedule_plan(schedule: ScheduleView, round_number: int, rounds_left: int) -> str:
-    """What the schedule will do with this run, as one paragraph: true of this run's settings and of
-    the rounds its budget has left (`rounds_left`, this one included)."""
-    if schedule.kind in ("explore-only", "exploit-only"):
-        rule = f"This run's schedule steers every round to {schedule.kind.removesuffix('-only')}."
-    else:
-        rule = (
-            f"The schedule explores for the first {schedule.n0} rounds and until a round is accepted, then "
-            f"exploits; after {schedule.mu} rejected exploit rounds in a row it explores again, for at most "
-            f"{schedule.nu} rounds."
-        )
-    last = round_number + rounds_left - 1
-    where = (
-        f" This is round {round_number}; the budget leaves at most {rounds_left} rounds, this one included"
-    )
-    if schedule.kind == "alternating" and last <= schedule.n0:
-        return rule + where + f": the search ends by round {last}, before the schedule would exploit."
-    return rule + where + "."
-
-
-def steering_prompt(
-    mode: Mode, *, bootstrap_sha: str, incumbent: IncumbentView | object | None = _UNSAID, plan: str = ""
-) -> str:
-    """The steering prompt of a round in `mode`: the branch protocol and what this mode asks for.
-
-    Given `incumbent` (None: there is none yet), it says whether the search has an incumbent and where;
-    given `plan` (`schedule_plan`), what the schedule will do next. Left out, neither is said."""
-    if mode == "explore":
-        guidance = _EXPLORE
-    elif mode == "exploit":
-        guidance = _EXPLOIT
-    else:
-        raise ValueError(f"unknown mode {mode!r}; a mode is 'explore' or 'exploit'")
-    situation = []
-    if incumbent is None:
-        situation.append(_NO_INCUMBENT)
-    elif incumbent is not _UNSAID:
-        situation.append(
-            _AN_INCUMBENT.format(file=incumbent.file, score=incumbent.score, commit=incumbent.commit)
-        )
-    if plan:
-        situation.append(plan)
-    fields = {"mode": mode, "bootstrap_sha": bootstrap_sha}
-    protocol = _BRANCH_PROTOCOL.format(**fields, situation="".join(f"\n\n{p}" for p in situation))
-    return protocol + "\n" + guidance.format(**fields)
 
 
 def _incumbent_line(incumbent: IncumbentView | None) -> str:
