@@ -56,7 +56,8 @@ arbo serve --run runs/<run-id> --http 127.0.0.1:8765   # streamable HTTP at /mcp
   address (DNS-rebinding protection; add a browser origin with `--allowed-origin`). It binds 127.0.0.1
   unless given another address and `--allow-remote`.
 - **Change notifications**: `arbo://round/current` and `arbo://observations` notify subscribers when they
-  change, for both protocol eras (`resources/subscribe` and `subscriptions/listen`).
+  change, for both protocol eras (`resources/subscribe` and `subscriptions/listen`); while a round
+  evaluates, the host rewrites round.json with the training progress at most every 3 s.
 - **Input checks**: every path, branch, id and size an agent sends passes `arbo_mcp/server/guard.py`, and
   every call passes `arbo_mcp/server/arguments.py` first: an unknown tool or prompt, a misspelled
   argument, or a value the schema refuses, is answered with a sentence saying what to send instead
@@ -67,7 +68,8 @@ arbo serve --run runs/<run-id> --http 127.0.0.1:8765   # streamable HTTP at /mcp
   (`arbo_mcp/workspace/reward_contract.py`) without running the code, including every constant key it
   reads from `state` against the fields env.py documents (`state["lane_queu"]` is refused with "did
   you mean 'lane_queue'?"). The server learns the fields from `.arbo/task.json`, which the host writes
-  from the task spec; it never imports a task.
+  from the task spec; it never imports a task. An agent that edits that file only changes what its own
+  writes are checked against: the oracle trains and scores what was committed either way.
 - **The task shapes the surface**: a task that records no trajectories (traffic, scored on its
   training episodes) is not offered `get_trajectories`, and no text mentions it.
 - **Answers are capped**: a tool answer (structured content and its text form together) or a resource
