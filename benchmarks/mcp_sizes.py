@@ -241,7 +241,11 @@ def measure(code: Path, run_root: Path) -> dict[str, int | None]:
     try:
         session.ask(
             "initialize",
-            {"protocolVersion": "2025-11-25", "capabilities": {}, "clientInfo": {"name": "sizes", "version": "1"}},
+            {
+                "protocolVersion": "2025-11-25",
+                "capabilities": {},
+                "clientInfo": {"name": "sizes", "version": "1"},
+            },
         )
         session.tell("notifications/initialized")
         size, tools = session.ask("tools/list")
@@ -316,7 +320,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--code", type=Path, default=ROOT, help="the source tree whose server is measured")
     parser.add_argument("--save", choices=("before", "after"), help="record the sizes in benchmarks/results")
-    parser.add_argument("--label", help="what the measured tree is, e.g. main@<commit> (default: its git HEAD)")
+    parser.add_argument(
+        "--label", help="what the measured tree is, e.g. main@<commit> (default: its git HEAD)"
+    )
     parser.add_argument("--rounds", type=int, default=6)
     parser.add_argument("--candidates", type=int, default=4)
     parser.add_argument("--build", type=Path, help=argparse.SUPPRESS)
