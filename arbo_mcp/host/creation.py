@@ -20,7 +20,8 @@ import tasks
 from arbo_mcp.host.key import create_key
 from arbo_mcp.host.runconfig import RunConfig, write_run_toml
 from arbo_mcp.workspace import ObservationLog, RunLayout, init_workspace
-from arbo_mcp.workspace.prompts import render_task_prompt
+from arbo_mcp.workspace.task_facts import TaskFacts, write_task_facts
+from arbo_mcp.workspace.task_prompt import render_task_prompt
 
 
 def create_run(runs_dir: Path, config: RunConfig) -> RunLayout:
@@ -34,26 +35,21 @@ def create_run(runs_dir: Path, config: RunConfig) -> RunLayout:
     os.chmod(layout.host, 0o700)
     create_key(layout.key)
     write_run_toml(layout.run_toml, config)
-    init_workspace(layout, tasks.env_file(task).read_text(), _task_prompt(task, config))
+    facts = task.spec.agent_facts(config.profile)
+    init_workspace(layout, tasks.env_file(task).read_text(), _task_prompt(facts, config))
+    # What the server checks candidates against (state fields) without importing the task.
+    write_task_facts(layout.task_facts, facts)
     if config.variant.mirror:
         ObservationLog(layout.observations).mirror_to(layout.mirror)
     return layout
 
 
-def _task_prompt(task: tasks.Task, config: RunConfig) -> str:
-    # TASK.md: the task, its reward contract and metric, the run's budget.
-    spec = task.spec
+def _task_prompt(facts: TaskFacts, config: RunConfig) -> str:
+    # TASK.md: the task, how its rewards are trained, its reward contract and metric, the run's budget.
     return render_task_prompt(
-        task_id=spec.id,
-        task_description=spec.description,
-        reward_contract=spec.reward_contract,
-        acceptance_key=spec.metric.key,
-        metric_kind=spec.metric.kind,
-        metric_range=spec.metric.range,
-        aggregation=spec.metric.aggregation,
+        facts,
         n_max=config.n_max,
         max_samples=config.budget,
         max_attempts=config.max_attempts,
-        higher_is_better=spec.metric.higher_is_better,
         variant=config.variant,
     )

@@ -58,6 +58,7 @@ from arbo_mcp.host.proposing import Proposer, check_sandbox
 from arbo_mcp.host.recording import RunRecording
 from arbo_mcp.host.rerun_options import RerunOptions
 from arbo_mcp.host.round_evaluation import RoundEvaluator
+from arbo_mcp.host.round_progress import RoundProgress
 from arbo_mcp.host.runconfig import read_run_toml
 from arbo_mcp.host.session import Sessions, kill_orphan
 from arbo_mcp.shared.vocabulary import NO_STEERING
@@ -75,7 +76,7 @@ from arbo_mcp.workspace import (
     line_hash,
     write_round,
 )
-from arbo_mcp.workspace.prompts import steering_prompt
+from arbo_mcp.workspace.steering import schedule_plan, steering_prompt
 from tasks.rollout import view_of
 
 __all__ = ["Host", "LoopProgress", "create_run", "incumbent_of"]
@@ -107,8 +108,9 @@ class Host:
     ):
         self.layout = RunLayout(Path(root).resolve())
         self.config = read_run_toml(self.layout.run_toml)
-        self.variant = self.config.variant
         self.task = tasks.make(self.config.task)
+        # The task decides one part of what is served: whether it records trajectories to read.
+        self.variant = self.config.variant.for_task(self.task.spec.records_trajectories)
         self.progress = progress or LoopProgress()
         check_sandbox(self.config)
         self.key = load_key(self.layout.key)
@@ -129,7 +131,6 @@ class Host:
             executor or ExecutorOptions(),
             self.journal,
             self.recording,
-            self.progress.candidate_progress,
         )
 
     def _recording(self, rerun: RerunOptions) -> RunRecording | None:
@@ -194,7 +195,7 @@ class Host:
         check = self._commit_of(n, opened)
         evaluated = self.journal.last(EvaluationDone, n)
         if evaluated is None:
-            evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, check)))
+            evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, mode, check)))
         if self.sessions.running and self._last_round(len(evaluated.results)):
             self.sessions.end(n, lambda: self._publish_done(n, mode))
         self._append(n, check, evaluated.results)
@@ -260,14 +261,20 @@ class Host:
             events=check.events,
         )
 
-    def _evaluate(self, n: int, check: CommitCheck) -> list[CandidateRecord]:
+    def _evaluate(self, n: int, mode: Mode, check: CommitCheck) -> list[CandidateRecord]:
         # The oracle takes candidate code from the commit, not the working tree.
         if not check.files:
             return []
         with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
             batch = [(path, repo.read_file_at(check.commit, path)) for path in check.files]
-        self.progress.candidates_started(check.files, self.task.spec.profile(self.config.profile).timesteps)
-        records, events = self.evaluator.evaluate(n, batch, self.observations)
+        total = self.task.spec.profile(self.config.profile).timesteps
+        self.progress.candidates_started(check.files, total)
+        # Each candidate's progress reaches the agent too, in the evaluating round's file.
+        evaluating = self._round_state(n, mode, "evaluating", deadline=None)
+        with RoundProgress(
+            self.layout, evaluating, check.files, total, also=self.progress.candidate_progress
+        ) as progress:
+            records, events = self.evaluator.evaluate(n, batch, self.observations, progress)
         for event in events:
             self._event(n, event)
         return records
@@ -328,11 +335,17 @@ class Host:
             ),
         )
 
+    def _steering(self, n: int, mode: Mode) -> str:
+        # What is true of this run now: its incumbent, and what its schedule does with the rounds left.
+        left = min(self.config.max_attempts - self.attempts_used, self.config.budget - self.samples_used)
+        plan = schedule_plan(self.config.schedule, n, max(1, left))
+        return steering_prompt(mode, bootstrap_sha=self.bootstrap_sha, incumbent=self.incumbent, plan=plan)
+
     def _round_state(self, n: int, mode: Mode, state: str, deadline: datetime | None) -> RoundState:
         last = (
             self.observations[-1].condensed() if self.variant.bounded_context and self.observations else None
         )
-        steering = "" if mode == NO_STEERING else steering_prompt(mode, bootstrap_sha=self.bootstrap_sha)
+        steering = "" if mode == NO_STEERING else self._steering(n, mode)
         return RoundState(
             round=n,
             mode=mode,

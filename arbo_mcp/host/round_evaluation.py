@@ -20,6 +20,8 @@ from arbo_mcp.host.recording import RunRecording
 from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.workspace import CandidateRecord, HostEvent, Observation, RunLayout
 
+Progress = Callable[[str, int, int], None]
+
 
 def scored_codes(observations: list[Observation]) -> dict[str, str]:
     """Each code hash the log scored, with the file that scored it first (a repeat's original)."""
@@ -66,28 +68,26 @@ class RoundEvaluator:
         executor: ExecutorOptions,
         journal: Journal,
         recording: RunRecording | None,
-        progress: Callable[[str, int, int], None],
     ):
         self.config, self.layout, self.key, self.executor = config, layout, key, executor
         self.journal, self.recording = journal, recording
-        self.progress = progress
-        """Told (file, timesteps done, timesteps in all) as each candidate trains."""
 
     def evaluate(
-        self, n: int, batch: list[tuple[str, str]], observations: list[Observation]
+        self, n: int, batch: list[tuple[str, str]], observations: list[Observation], progress: Progress
     ) -> tuple[list[CandidateRecord], list[HostEvent]]:
         """Round `n`'s candidates, given as (file, code): their records in file order, and the events to
-        record (cache entries refused)."""
+        record (cache entries refused). `progress` is told (file, timesteps done, timesteps in all) as
+        each candidate trains."""
         import oracle  # the trusted side alone pays for torch and SB3
 
         scored = scored_codes(observations)
         cache = oracle.ResultCache(self.layout.cache, key=self.key, only=frozenset(scored))
-        results = self.oracle_batch(n, batch, cache)
+        results = self.oracle_batch(n, batch, cache, progress)
         events = cache_rejections(cache.rejected)
         records = [CandidateRecord.model_validate(result.model_dump()) for result in results]
         return named_duplicates(records, scored), events
 
-    def oracle_batch(self, n: int, batch: list[tuple[str, str]], cache: Any) -> list[Any]:
+    def oracle_batch(self, n: int, batch: list[tuple[str, str]], cache: Any, progress: Progress) -> list[Any]:
         """The one call into the oracle: train and score `batch`, the cache around it."""
         import oracle
 
@@ -97,7 +97,7 @@ class RoundEvaluator:
             seed=self.config.seed,
             profile=self.config.profile,
             cache=cache,
-            progress=self.progress,
+            progress=progress,
             recordings=[self.recording.candidate(n, f) for f, _ in batch] if self.recording else None,
             executor=self._executor(n),
         )

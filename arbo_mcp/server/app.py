@@ -16,11 +16,14 @@ from mcp.server.mcpserver.exceptions import ResourceError, ResourceNotFoundError
 from mcp.server.subscriptions import InMemorySubscriptionBus
 from mcp.shared.exceptions import MCPError
 
-from arbo_mcp.server import reads, retrieve, writes
+from arbo_mcp.server import reads, retrieval_tool, workspace_reads, writes
+from arbo_mcp.server.answer_cap import AnswerCap
 from arbo_mcp.server.arguments import CallCheck
 from arbo_mcp.server.history import HistoryIndex
+from arbo_mcp.server.round_view import round_view
+from arbo_mcp.server.schemas import compact_tools
 from arbo_mcp.server.state import OBSERVATIONS_URI, ROUND_URI, RunState, ServerSettings, run_state
-from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round
+from arbo_mcp.workspace import RunLayout, WorkspaceError, WorkspaceRepo, read_round, read_task_facts
 from arbo_mcp.workspace.prompts import INSTRUCTION_DESCRIPTION, INSTRUCTION_NAME, render_published_round
 from arbo_mcp.workspace.variants import Variant, read_variant
 
@@ -80,8 +83,11 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
     if not isinstance(settings, ServerSettings):
         root = Path(settings)
         settings = ServerSettings(run=root, variant=read_variant(RunLayout(root).run_toml) or Variant())
-    variant = settings.variant
     layout = RunLayout(settings.run)
+    # The task's facts shape the surface (the tools a task can answer, the state fields candidates may
+    # read); without the file (a run made before it existed) the server checks less and offers all.
+    facts = read_task_facts(layout.task_facts)
+    variant = settings.variant if facts is None else settings.variant.for_task(facts.records_trajectories)
     bus = InMemorySubscriptionBus()
     history = HistoryIndex(layout.mirror)
 
@@ -99,9 +105,12 @@ def build_server(settings: ServerSettings | Path | str) -> MCPServer[RunState]:
         log_level="WARNING",
     )
     reads.register(server, variant)
-    writes.register(server, variant)
-    retrieve.register(server, variant, retrieve.Retriever(history))
+    workspace_reads.register(server, variant)
+    writes.register(server, variant, facts.state_fields if facts is not None else None)
+    retrieval_tool.register(server, variant, retrieval_tool.Retriever(history))
+    compact_tools(server)
     server.middleware.append(CallCheck(server))
+    server.middleware.append(AnswerCap())
     _register_resources(server, layout, history, variant)
     _register_prompt(server, layout, variant)
     _register_legacy_subscriptions(server, variant)
@@ -120,10 +129,10 @@ def _register_resources(
 ) -> None:
     @server.resource(ROUND_URI, name="current_round", mime_type="application/json")
     def round_current() -> str:
-        """The round the host has published: number, mode, steering prompt, state, budget and incumbent.
-        Subscribe to it to hear when the next round starts."""
+        """What get_round answers: the round, its state, the budget used and left, the incumbent, the
+        training progress. Subscribe to hear when it changes."""
         try:
-            return read_round(layout).model_dump_json(indent=2)
+            return round_view(read_round(layout), variant, history).model_dump_json()
         except WorkspaceError as error:
             raise ResourceNotFoundError(str(error)) from None
 

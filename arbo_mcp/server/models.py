@@ -6,7 +6,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from arbo_mcp.workspace import Decision, FailureKind, HostEvent, Mode, RoundState, Series
+from arbo_mcp.workspace import Decision, FailureKind, HostEvent, Mode, RoundStateName, Series
 
 CandidateField = Literal[
     "round",
@@ -157,6 +157,21 @@ class FileSlice(BaseModel):
     )
 
 
+class ListedFile(BaseModel):
+    """One file of the workspace."""
+
+    path: str = Field(description="Workspace path.")
+    bytes: int = Field(description="Size in bytes.")
+
+
+class FileList(Page):
+    """The workspace's files below a folder, sorted by path."""
+
+    files: list[ListedFile] = Field(description="The files of this page.")
+    links_skipped: int = Field(description="Symbolic links left out (never followed).")
+    walk_capped: bool = Field(description="True if the walk stopped at 20,000 entries: narrow `under`.")
+
+
 class SearchMatch(BaseModel):
     """One line that matched."""
 
@@ -249,8 +264,10 @@ class CommitResult(BaseModel):
 
 
 class WaitResult(BaseModel):
-    """What `wait_for_next_round` saw."""
+    """What `wait_for_next_round` saw; get_round has the round itself."""
 
     advanced: bool = Field(description="True if the host published a later round (or ended the run).")
-    waited_seconds: float = Field(description="How long the call waited.")
-    round: RoundState | None = Field(description="The round now published; None if there is none.")
+    waited_seconds: float
+    round: int | None = Field(description="The round now published; None if there is none yet.")
+    state: RoundStateName | None = Field(description="Its state.")
+    finished: bool = Field(description="True once the run is over.")

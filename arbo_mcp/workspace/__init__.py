@@ -32,6 +32,7 @@ from arbo_mcp.workspace.layout import RunLayout, read_round, write_round
 from arbo_mcp.workspace.observations import GENESIS, ObservationLog, line_hash, read_observations
 from arbo_mcp.workspace.records import (
     CandidateError,
+    CandidateProgress,
     CandidateRecord,
     Decision,
     EventKind,
@@ -47,6 +48,14 @@ from arbo_mcp.workspace.records import (
     TokenUsage,
     Trajectories,
 )
+from arbo_mcp.workspace.task_facts import (
+    ReferenceSpread,
+    TaskFacts,
+    TrainingFacts,
+    WorldFact,
+    read_task_facts,
+    write_task_facts,
+)
 from arbo_mcp.workspace.variants import HISTORIES, SCHEDULES, History, Schedule, Variant, VariantError
 
 __all__ = [
@@ -58,6 +67,7 @@ __all__ = [
     "BranchError",
     "BranchInfo",
     "CandidateError",
+    "CandidateProgress",
     "CandidateRecord",
     "ChainBrokenError",
     "CommitInfo",
@@ -77,13 +87,16 @@ __all__ = [
     "ObservationLog",
     "ObservationLogError",
     "Raw",
+    "ReferenceSpread",
     "RoundFileError",
     "RoundState",
     "RoundStateName",
     "RunLayout",
     "Schedule",
     "Series",
+    "TaskFacts",
     "TokenUsage",
+    "TrainingFacts",
     "Trajectories",
     "UntrustedFileError",
     "Variant",
@@ -91,11 +104,14 @@ __all__ = [
     "WorkspaceError",
     "WorkspaceExistsError",
     "WorkspaceRepo",
+    "WorldFact",
     "explore_branch",
     "init_workspace",
     "line_hash",
     "read_observations",
     "read_round",
+    "read_task_facts",
     "validate_branch",
     "write_round",
+    "write_task_facts",
 ]

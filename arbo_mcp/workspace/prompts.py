@@ -10,8 +10,9 @@ Public surface:
 - `INSTRUCTION_NAME`, `INSTRUCTION_DESCRIPTION`: the name and one-line summary of the instruction.
 - `IncumbentView`: what the prompts need to know about the incumbent (`file`, `score`, `commit`);
   `Incumbent` is a ready-made frozen implementation.
-- `render_task_prompt(...)`: the task prompt (the contents of `TASK.md`).
-- `steering_prompt(mode, bootstrap_sha=...)`: the explore or exploit guidance of one round.
+- `render_task_prompt(facts, ...)`: the task prompt (the contents of `TASK.md`), from `task_prompt.py`.
+- `steering_prompt(mode, bootstrap_sha=..., incumbent=..., plan=...)` (from `steering.py`): the guidance
+  of one round, saying whether there is an incumbent and what the schedule will do (`schedule_plan`).
 - `render_instruction(...)`: the agent's manual for one round, with the round's state filled in.
 - `render_round_prompt(...)`: instruction, task prompt and steering prompt joined: the whole input of a
   per-round agent run.
@@ -29,6 +30,8 @@ from datetime import datetime
 from typing import Protocol
 
 from arbo_mcp.shared.vocabulary import Steering
+from arbo_mcp.workspace.steering import IncumbentView, ScheduleView, schedule_plan, steering_prompt
+from arbo_mcp.workspace.task_prompt import render_task_prompt
 from arbo_mcp.workspace.variants import Variant
 
 __all__ = [
@@ -37,11 +40,13 @@ __all__ = [
     "Incumbent",
     "IncumbentView",
     "PublishedRound",
+    "ScheduleView",
     "render_instruction",
     "render_published_round",
     "render_round_prompt",
     "render_session_prompt",
     "render_task_prompt",
+    "schedule_plan",
     "steering_prompt",
 ]
 
@@ -56,19 +61,6 @@ _FULL = Variant()
 _STOCK = Variant(schedule="none")
 
 
-class IncumbentView(Protocol):
-    """The best candidate so far, as the prompts show it."""
-
-    @property
-    def file(self) -> str: ...
-
-    @property
-    def score(self) -> float: ...
-
-    @property
-    def commit(self) -> str: ...
-
-
 @dataclass(frozen=True)
 class Incumbent:
     """A plain incumbent record."""
@@ -80,42 +72,6 @@ class Incumbent:
     commit: str
     """The commit that holds it."""
 
-
-_TASK_PROMPT = """\
-# Task: {task_id}
-
-{task_description}
-
-## Reward contract
-
-{reward_contract}
-
-## Candidates and budget
-
-Each round you write N candidate rewards, N between 1 and {n_max}, as reward1.py .. rewardN.py in that \
-round's candidate folder; files beyond {n_max}, or beyond the samples left, are dropped. The host trains \
-all N in parallel, each with the same fixed RL configuration and training budget, and every file costs \
-one sample, whether it trains well, crashes or repeats an earlier candidate. The search may spend \
-{max_samples} samples in at most {max_attempts} attempts (one attempt per round); {budget_where} says \
-how many of each are used. Only the current round's folder is trained; earlier `iteration_*` folders \
-are history.
-
-`env.py` at the workspace root is the complete task, and it is read-only.
-
-## Acceptance metric
-
-The search is steered by `{acceptance_key}`, this task's acceptance metric ({metric_kind}; range \
-{metric_range}; {direction}). A candidate's score is the {aggregation}, taken at the best checkpoint its \
-training reached. A round is accepted only if its best candidate's score beats the incumbent's, and \
-nothing else counts. The description above states the goal; read the documentation at the top of \
-env.py and the code that computes `{acceptance_key}` for its exact formula. Write a training reward that \
-teaches the policy to reach that goal: do not reimplement or imitate the evaluator.
-
-In {metrics_where}, `{acceptance_key}_*` summarise the acceptance metric over training; \
-`gpt_reward_*` summarise your reward as the policy actually received it, whose size or growth alone is \
-not progress; `rew_<term>_*` summarise each of your named terms and show which ones are dead, \
-saturated, exploding or drowning out the rest. Judge candidates by trends, not by absolute values.
-"""
 
 _INSTRUCTION = """\
 # Reward design: round {round_number}
@@ -227,8 +183,10 @@ training-distribution episodes.",
     "retrieve_history": "the k past observations a retriever selects for your query.",
     "read_file": "any workspace file, whole or a range of lines; start with `env.py`.",
     "search_files": "a regular-expression search over the workspace.",
+    "list_files": "the workspace's files and their sizes, committed or not, optionally by a glob.",
     "get_lineage": "branches and commits, their parents, and the candidates and scores each commit holds.",
-    "diff": "what changed between two versions.",
+    "diff": "what changed between two versions; `diff()` alone shows your uncommitted work, new files "
+    "included, against the branch head.",
 }
 _READ_TOOLS_RESTRICTED = {
     **_READ_TOOLS,
@@ -309,89 +267,6 @@ go on with the round it returns, until that round's state is `done`.
 """
 
 _DEADLINE = "- deadline: {deadline}; a round not committed by then ends with no commit\n"
-
-_BRANCH_PROTOCOL = """\
-# Search mode: {mode}
-
-You do all git work yourself through the tools `checkout`, `merge` and `commit_round`; the host never \
-touches git. `main` carries the incumbent's line, and every explore probe lives on its own \
-`explore/<name>` branch, started from the bootstrap commit `{bootstrap_sha}`. Every round ends with \
-exactly one commit, made by `commit_round` on a named branch, never on a detached HEAD. The host \
-accepts or rejects the round by score alone, whichever branch you chose.
-"""
-
-_EXPLORE = """\
-This round explores. Propose candidates that differ in structure from what has been tried: a \
-different method, not the same method with other constants. Call `checkout` with a new branch \
-`explore/<short-name>`, naming the idea in a few lowercase words; it is created from the bootstrap \
-commit `{bootstrap_sha}`, not from `main` or an earlier probe. Then write the candidates and make the \
-round's one commit there.
-
-search_mode: explore
-"""
-
-_EXPLOIT = """\
-This round exploits. Refine the incumbent: keep its method and improve it (tune it, repair it, \
-combine it with what else worked) rather than discarding what works. Call `checkout` with `main`. If \
-the winning probe still lives on an `explore/*` branch that `main` does not contain yet (`get_lineage` \
-shows this), fold it into `main` with `merge` before you write. Then write the candidates and make the \
-round's one commit on `main`.
-
-search_mode: exploit
-"""
-
-
-def render_task_prompt(
-    *,
-    task_id: str,
-    task_description: str,
-    reward_contract: str,
-    acceptance_key: str,
-    metric_kind: str,
-    metric_range: tuple[float, float],
-    aggregation: str,
-    n_max: int,
-    max_samples: int,
-    max_attempts: int,
-    higher_is_better: bool = True,
-    variant: Variant = _FULL,
-) -> str:
-    """The task prompt: what `TASK.md` holds, fixed for the whole run."""
-    _require_positive(n_max=n_max, max_samples=max_samples, max_attempts=max_attempts)
-    low, high = metric_range
-    if variant.history_tools:
-        budget_where, metrics_where = "every line of the observation log", "the observation log"
-    elif variant.retriever is not None:
-        budget_where, metrics_where = "the round (`get_round`)", "every observation"
-    else:
-        budget_where, metrics_where = "the round (`get_round`)", "the last round's observation line"
-    return _TASK_PROMPT.format(
-        task_id=task_id,
-        task_description=task_description.strip(),
-        reward_contract=reward_contract.strip(),
-        acceptance_key=acceptance_key,
-        metric_kind=metric_kind,
-        metric_range=f"[{low:g}, {high:g}]",
-        direction="higher is better" if higher_is_better else "lower is better",
-        aggregation=_without_article(aggregation.strip().rstrip(".")),
-        n_max=n_max,
-        max_samples=max_samples,
-        max_attempts=max_attempts,
-        budget_where=budget_where,
-        metrics_where=metrics_where,
-    )
-
-
-def steering_prompt(mode: Steering, *, bootstrap_sha: str) -> str:
-    """The steering prompt of a round in `mode`: the branch protocol and what this mode asks for."""
-    if mode == "explore":
-        guidance = _EXPLORE
-    elif mode == "exploit":
-        guidance = _EXPLOIT
-    else:
-        raise ValueError(f"unknown mode {mode!r}; a mode is 'explore' or 'exploit'")
-    fields = {"mode": mode, "bootstrap_sha": bootstrap_sha}
-    return _BRANCH_PROTOCOL.format(**fields) + "\n" + guidance.format(**fields)
 
 
 def _incumbent_line(incumbent: IncumbentView | None) -> str:
@@ -584,7 +459,3 @@ def _require_positive(**values: int) -> None:
     for name, value in values.items():
         if value < 1:
             raise ValueError(f"{name} must be at least 1, got {value}")
-
-
-def _without_article(phrase: str) -> str:
-    return phrase[4:] if phrase.lower().startswith("the ") else phrase

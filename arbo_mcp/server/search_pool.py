@@ -2,13 +2,15 @@
 
 A pattern is a program the agent writes, run by a backtracking engine over text the agent also wrote:
 no check of the pattern alone can bound its time (`(a|a)+$` passes any lexical check and runs for ever
-on a long line of `a`). So the scan runs in `scan.py`, a child interpreter with a memory limit; the
+on a long line of `a`). So the scan runs in `search_worker.py`, a child interpreter with a memory limit; the
 server waits for its answer off the event loop for at most `SEARCH_SECONDS`, and kills it past that.
 The CPU it was burning stops at once, and no session waits on another's search.
 
 Workers are reused (a search costs a round trip of a few hundred microseconds, not a ~50 ms start) and
-at most `size` run at once; a flood of searches queues for them. A killed worker is replaced by the
-next search that needs one. The pool belongs to the server's lifespan, which closes it.
+at most `size` run at once. They are shared fairly between the server's sessions (`fair_slots.py`): a
+session that floods the pool waits behind its own searches, and another session's search takes the
+next free worker, within one search's deadline. A killed worker is replaced by the next search that
+needs one. The pool belongs to the server's lifespan, which closes it.
 """
 
 from __future__ import annotations
@@ -18,18 +20,20 @@ import json
 import re
 import subprocess
 import sys
+from collections.abc import Hashable
 from pathlib import Path
 
 import anyio
 from anyio.abc import Process
 from anyio.streams.buffered import BufferedByteReceiveStream
 
+from arbo_mcp.server.fair_slots import FairSlots
 from arbo_mcp.server.guard import GuardError
-from arbo_mcp.server.scan import MAX_HIT_CHARS, MAX_HITS, Hit, Scan
+from arbo_mcp.server.search_worker import MAX_HIT_CHARS, MAX_HITS, Hit, Scan
 
 SEARCH_SECONDS = 3.0
 WORKERS = 2
-_SCRIPT = Path(__file__).with_name("scan.py")
+_SCRIPT = Path(__file__).with_name("search_worker.py")
 _MAX_LINE = 2 * MAX_HITS * (MAX_HIT_CHARS + 1024)  # the result line's most bytes, with room to spare
 
 
@@ -53,14 +57,20 @@ class SearchWorkers:
 
     def __init__(self, size: int = WORKERS, seconds: float = SEARCH_SECONDS):
         self.seconds = seconds
-        self._slots = anyio.CapacityLimiter(size)
+        self.slots = FairSlots(size)
         self._idle: list[_Worker] = []
 
     async def search(
-        self, root: Path, under: Path, pattern: re.Pattern[str], withheld: frozenset[str] = frozenset()
+        self,
+        root: Path,
+        under: Path,
+        pattern: re.Pattern[str],
+        withheld: frozenset[str] = frozenset(),
+        owner: Hashable = None,
     ) -> Scan:
-        """Every line matching `pattern` below `under` (see `scan.search`; `withheld` names top-level
-        entries it skips), or a refusal past the deadline."""
+        """Every line matching `pattern` below `under` (see `search_worker.search`; `withheld` names top-level
+        entries it skips), or a refusal past the deadline. `owner` (the session) waits behind its own
+        searches first."""
         job = {
             "root": str(root),
             "under": str(under),
@@ -68,7 +78,7 @@ class SearchWorkers:
             "flags": pattern.flags,
             "withheld": sorted(withheld),
         }
-        async with self._slots:
+        async with self.slots.slot(owner):
             worker = self._idle.pop() if self._idle else await self._start()
             reached: list[str] = []
             reply = None
