@@ -1,4 +1,4 @@
-"""The README's locomotion rows: the reference reward trained on one profile against the untrained policy.
+"""The locomotion rows of docs/tasks-locomotion.md: the reference reward trained on one profile against the untrained policy.
 
 Run:  .venv/bin/python benchmarks/locomotion_table.py --task ant_flat [--profile standard] [--seed 0]
 

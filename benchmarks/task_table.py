@@ -1,4 +1,4 @@
-"""The README's per-task table: a task's reference and sparse rewards trained on one profile.
+"""The per-task table of the task pages (docs/tasks-*.md): a task's reference and sparse rewards trained on one profile.
 
 Run:  .venv/bin/python benchmarks/task_table.py [--task reacher] [--profile standard] [--seed 0]
                                                [--workers 2] [--timesteps N] [--only sparse]

@@ -1,4 +1,4 @@
-"""The README's traffic table: a traffic task's reference reward trained on one profile, against the
+"""The traffic table of docs/tasks-traffic.md: a traffic task's reference reward trained on one profile, against the
 network's own fixed-time signal programmes over the same number of episodes.
 
 Run:  nice -n 10 .venv/bin/python benchmarks/traffic_table.py --task traffic-cologne1 [--profile standard]

@@ -17,8 +17,9 @@ called once per environment step, after the step. `state` maps each field docume
 read-only float64 array of the documented shape (a 0-d array for scalars); `action` is the action the
 environment received. It returns the total reward and its named terms: every term name is an
 identifier (letters, digits, underscores; at most 64 characters), every value is a finite real number,
-and the same names come back on every call. The file may import `math` and `numpy`; it runs alone in
-a sandbox with no network, no files of the project and limits on memory and time."""
+and the same names come back on every call. The file may import `numpy` and the common standard-library
+modules (`math`, `random`, `statistics`, `functools`, `itertools`, `collections` and the like); it runs
+alone in a sandbox with no network, no files of the project and limits on memory and time."""
 
 
 class Frozen(BaseModel):
@@ -99,7 +100,7 @@ class BudgetProfile(Frozen):
         None, ge=1, description="Training episodes, for a task whose budget unit is episodes."
     )
     seconds: float | None = Field(
-        None, description="Measured wall time of one candidate on this profile (README's machine)."
+        None, description="Measured wall time of one candidate on this profile (the machine of the task's measurement)."
     )
 
 
@@ -228,4 +229,4 @@ WIDE_PPO = {
 """SB3's PPO defaults (rl-baselines3-zoo's MuJoCo defaults) laid out the way Isaac Lab's rsl_rl PPO trains:
 WIDE_PPO_ENVS envs stepped together, a few epochs over a few large mini-batches (Isaac Lab:
 num_learning_epochs 5, num_mini_batches 4). A rollout stays SB3's 2,048 steps (16 envs x 128). Measured
-here, it runs 3-4x the Ant's steps per second of one env with batch 64 and 10 epochs (README, "Locomotion")."""
+here, it runs 3-4x the Ant's steps per second of one env with batch 64 and 10 epochs (docs/tasks-locomotion.md)."""

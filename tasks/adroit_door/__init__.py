@@ -48,7 +48,7 @@ class AdroitDoorTask:
             # here (benchmarks/task_table.py), a 1M-step candidate takes ~29 min of a core, twice the
             # suite's 15-minute aim; at it the reference reward opens the door in 26% of held-out
             # episodes, the sparse reward in 1%. The quick profile exists for tests only.
-            # sparse 0.01, reference 0.26 at the standard profile (README, "Tasks").
+            # sparse 0.01, reference 0.26 at the standard profile (docs/tasks-manipulation.md).
             thresholds=(0.1, 0.2),
             profiles={
                 "quick": BudgetProfile(timesteps=4096, checkpoints=2, eval_episodes=5),

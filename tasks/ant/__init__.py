@@ -120,12 +120,12 @@ class _AntTask:
         return velocity_arrows(env.unwrapped.data, env.command)
 
 
-# Standard budget: 1M steps, where the tracking curve had flattened in the measurements (README,
-# "Locomotion": -0.255 at its best checkpoint against the untrained policy's -0.710). `seconds` was
+# Standard budget: 1M steps, where the tracking curve had flattened in the measurements
+# (docs/tasks-locomotion.md: -0.255 at its best checkpoint against the untrained policy's -0.710). `seconds` was
 # measured through the oracle on a core of its own.
 class AntFlatTask(_AntTask):
     terrain = "flat"
-    thresholds = (-0.5, -0.3)  # untrained -0.710, reference -0.255 (README, "Locomotion")
+    thresholds = (-0.5, -0.3)  # untrained -0.710, reference -0.255 (docs/tasks-locomotion.md)
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
         "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=7.5 * 60),
@@ -136,7 +136,7 @@ class AntFlatTask(_AntTask):
 # still improving at 1M steps, so a `long` profile of 2M steps is there for searches that can pay for it.
 class AntRoughTask(_AntTask):
     terrain = "rough"
-    thresholds = (-0.65, -0.6)  # untrained -0.714, reference -0.583 at 1M steps (README, "Locomotion")
+    thresholds = (-0.65, -0.6)  # untrained -0.714, reference -0.583 at 1M steps (docs/tasks-locomotion.md)
     profiles: ClassVar[dict[str, BudgetProfile]] = {
         "quick": BudgetProfile(timesteps=2048, checkpoints=1, eval_episodes=2),
         "standard": BudgetProfile(timesteps=1_000_000, checkpoints=10, eval_episodes=20, seconds=9.9 * 60),

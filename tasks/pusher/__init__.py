@@ -48,11 +48,11 @@ class PusherTask:
                 "defaults; the zoo has no Pusher entry), in Isaac Lab's rsl_rl layout (16 envs, 5 epochs, "
                 "4 mini-batches per rollout)",
             ),
-            # sparse 0.00, reference 0.30 at the standard profile (README, "Tasks").
+            # sparse 0.00, reference 0.30 at the standard profile (docs/tasks-manipulation.md).
             thresholds=(0.1, 0.25),
             profiles={
                 "quick": BudgetProfile(timesteps=4096, checkpoints=2, eval_episodes=10),
-                # seconds: measured per candidate through the oracle (benchmarks/task_table.py; README "Tasks").
+                # seconds: measured per candidate through the oracle (benchmarks/task_table.py; docs/tasks-manipulation.md).
                 "standard": BudgetProfile(
                     timesteps=1_000_000, checkpoints=10, eval_episodes=100, seconds=204
                 ),

@@ -55,11 +55,11 @@ class ReacherTask:
                 hyperparameters=RL_ZOO_REACHER_PPO,
                 source="rl-baselines3-zoo hyperparams/ppo.yml, Reacher (tuned, normalize: true)",
             ),
-            # sparse 0.17, reference 0.91 at the standard profile (README, "Tasks").
+            # sparse 0.17, reference 0.91 at the standard profile (docs/tasks-reacher.md).
             thresholds=(0.5, 0.8),
             profiles={
                 "quick": BudgetProfile(timesteps=2048, checkpoints=2, eval_episodes=10),
-                # seconds: the README's measured 5.9 min per candidate (benchmarks/task_table.py).
+                # seconds: the measured 5.9 min per candidate of docs/tasks-reacher.md (benchmarks/task_table.py).
                 "standard": BudgetProfile(timesteps=300_000, checkpoints=12, eval_episodes=100, seconds=354),
             },
         )

@@ -219,7 +219,7 @@ class TrafficTask:
 
 
 # seconds: wall time per standard candidate measured on the project's 2-core machine with a core to
-# itself (benchmarks/traffic_table.py; the README's traffic table). thresholds: about half-way from the
+# itself (benchmarks/traffic_table.py; docs/tasks-traffic.md). thresholds: about half-way from the
 # fixed-time programmes' score to the reference reward's, and close to the reference's (same table).
 def cologne1() -> TrafficTask:
     return TrafficTask(

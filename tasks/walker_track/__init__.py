@@ -67,7 +67,7 @@ class WalkerTrackTask:
                 "Isaac Lab's rsl_rl layout (16 envs, 5 epochs, 4 mini-batches per rollout); measured better "
                 "here than the zoo's tuned Walker2d-v4 entry",
             ),
-            # untrained -2.171, reference -0.316 at the standard profile (README, "Locomotion").
+            # untrained -2.171, reference -0.316 at the standard profile (docs/tasks-locomotion.md).
             thresholds=(-1.0, -0.5),
             profiles=profiles,
         )

@@ -3,7 +3,7 @@
 One agent run per round is the method's proposal operator. Each CLI gets the arbo server for that run
 only (never the user's other servers), a permission setting that needs no human, and the rendered
 round prompt; its JSON output is kept so the host can read back the tokens it spent. The flags were
-checked against the versions named in `VERIFIED` (README, "Agents").
+checked against the versions named in `VERIFIED` (docs/agents.md).
 """
 
 from __future__ import annotations
