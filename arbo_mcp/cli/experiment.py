@@ -10,12 +10,13 @@ from pathlib import Path
 import click
 from rich.console import Console
 
+from arbo_mcp.experiments import validation as va
 from arbo_mcp.experiments.errors import ExperimentError
 from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
 from arbo_mcp.experiments.spec import load_spec
-from arbo_mcp.experiments.status import RUNNING, read_status, status_table
+from arbo_mcp.experiments.status import RUNNING, read_status, status_table, validated_count
 from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.tables import print_json
@@ -100,7 +101,8 @@ def run_experiment(
     if outcome.failed:
         err.print(f"{len(outcome.failed)} failed; fix the cause and run the same command to continue them")
         sys.exit(1)
-    err.print(f"all {len(spec.runs())} runs finished: `arbo report {root}` compares the arms")
+    validated = " and validated" if spec.validate_seeds else ""
+    err.print(f"all {len(spec.runs())} runs finished{validated}: `arbo report {root}` compares the arms")
 
 
 def _launcher(executor: ExecutorOptions, err: Console) -> LocalLauncher:
@@ -133,7 +135,12 @@ def status(directory: Path, as_json: bool) -> None:
     rows = []
     for run in spec.runs():
         row = read_status(run.key, layout.run_root(run.key), run.arm, run.task, run.seed)
-        if lock_is_held(layout.run_lock(run.key)):
+        busy = lock_is_held(layout.run_lock(run.key))  # its host, or once it finished its validation
+        if spec.validate_seeds:
+            row.validation = va.stage(layout.run_root(run.key), spec.validate_seeds)
+            if busy and row.finished and row.validation.state in va.TO_MAKE:
+                row.validation.state = va.RUNNING
+        if busy and not row.finished:
             row.state = RUNNING
         rows.append(row)
     runner_alive = lock_is_held(layout.lock)
@@ -145,6 +152,7 @@ def status(directory: Path, as_json: bool) -> None:
                 "name": spec.name,
                 "runner_alive": runner_alive,
                 "finished": done,
+                "validate_seeds": list(spec.validate_seeds),
                 "runs": [asdict(r) | {"finished": r.finished} for r in rows],
                 "baselines": baselines,
             }
@@ -152,7 +160,8 @@ def status(directory: Path, as_json: bool) -> None:
         return
     driving = "being run" if runner_alive else "no runner alive"
     out = Console() if sys.stdout.isatty() else Console(width=160)
-    out.print(status_table(rows, f"experiment {spec.name}: {done}/{len(rows)} runs finished ({driving})"))
+    title = f"experiment {spec.name}: {done}/{len(rows)} runs finished{validated_count(rows)} ({driving})"
+    out.print(status_table(rows, title))
     out.print("baselines: " + "; ".join(f"{b['key']}: {_shown(b)}" for b in baselines))
 
 

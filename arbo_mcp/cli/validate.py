@@ -13,6 +13,7 @@ from rich.table import Table
 import tasks
 from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
 from arbo_mcp.host.errors import HostError
+from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.tables import listing, print_table, stdout_console
 from arbo_mcp.host.validate import (
     NoIncumbentError,
@@ -53,12 +54,22 @@ def _seeds(_ctx: click.Context, _param: click.Parameter, value: str) -> list[int
 @click.option(
     "--json", "as_json", is_flag=True, help="Print the result (validation.json's content) on stdout."
 )
-def validate(run_dir: Path, seeds: list[int], workers: int | None, runs_dir: Path, as_json: bool) -> None:
+@executor_options
+def validate(
+    run_dir: Path,
+    seeds: list[int],
+    workers: int | None,
+    runs_dir: Path,
+    as_json: bool,
+    executor: ExecutorOptions,
+) -> None:
     """Retrain the incumbent of RUN once per seed and report the score per seed, mean and spread.
 
     The search trains with the run's own seed; this checks how the chosen reward does with others.
     The code is read from the incumbent's commit. Results go to RUN/host/validation.json. A seed
-    whose training fails is reported with its named failure and left out of the statistics.
+    whose training fails is reported with its named failure and left out of the statistics. Each
+    seed's result is kept in the run's result cache: asked again (after a stop, or with more seeds),
+    only the seeds not trained yet train. With --executor ray the seeds train on the cluster.
     """
     layout = RunLayout(run_dir.resolve())
     try:
@@ -79,13 +90,15 @@ def validate(run_dir: Path, seeds: list[int], workers: int | None, runs_dir: Pat
     config_profile = _profile_timesteps(layout)
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as bar:
-        jobs = {seed: bar.add_task(f"seed {seed}", total=config_profile) for seed in seeds}
+        where = "" if executor.kind == "local" else " (on the Ray cluster)"
+        jobs = {seed: bar.add_task(f"seed {seed}{where}", total=config_profile) for seed in seeds}
         try:
             result = validate_run(
                 layout.root,
                 seeds,
                 workers=workers,
                 progress=lambda seed, done, total: bar.update(jobs[seed], completed=done, total=total),
+                executor=executor,
             )
         except (HostError, ValidationError, WorkspaceError) as exc:
             raise click.ClickException(str(exc)) from None
@@ -111,7 +124,7 @@ def result_table(result: ValidationResult) -> Table:
             str(s.seed),
             "-" if s.score is None else f"{s.score:.4f}",
             "-" if s.error is None else f"{s.error.kind}: {s.error.message}",
-            f"{s.seconds:.1f}",
+            f"{s.seconds:.1f}" + (" (cached)" if s.cached else ""),
         ]
         for s in result.seeds
     ]

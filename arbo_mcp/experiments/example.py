@@ -12,6 +12,9 @@ EXAMPLE = """\
 name = "backbones"        # the experiment's folder under --experiments-dir (default experiments/)
 task = "reacher"          # or: tasks = ["reacher", "pusher"]
 seeds = [0, 1, 2]         # every arm runs every task once per seed (the seed of `arbo run --seed`)
+# Once a run has finished, its incumbent is retrained on each of these seeds (`arbo validate`), none of
+# them a search seed: the report's headline is that validated score, not the search's optimistic best.
+validate_seeds = [10, 11, 12, 13, 14]
 
 # The arm the ablation table measures the other arms' losses against (default: the first arm).
 full_method = "minimax"

@@ -6,10 +6,14 @@ with `arbo run --resume`, and a run directory whose host never journalled anythi
 is made afresh. The runner holds a lock on the experiment, and each host holds its run's lock, so a
 second runner, or a host left over from a killed one, can never drive a run another host drives.
 
+Stages: the reference points first, then the runs seed by seed; with `validate_seeds` in the spec, each
+run that has finished is validated next (`arbo validate`, see validation.py), before the runs still
+waiting, under the run's lock and on CPU slots of its own.
+
 Concurrency: `parallel` runs at once (default: the CPUs the launcher offers divided by the largest
 N_max of the spec, at least 1: this process's CPUs, or with `--executor ray` the cluster's). The CPUs
-are shared out in slots: each run gets min(N_max, slots / parallel) CPUs of its own, each baseline one,
-and a job starts when its slots are free.
+are shared out in slots: each run gets min(N_max, slots / parallel) CPUs of its own, each validation
+min(validation seeds, slots / parallel), each baseline one, and a job starts when its slots are free.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from rich.progress import Progress, SpinnerColumn, TaskID, TextColumn, TimeElaps
 from rich.text import Text
 
 from arbo_mcp.experiments import baselines as bl
+from arbo_mcp.experiments import validation as va
 from arbo_mcp.experiments.errors import ExperimentBusyError, SpecError
 from arbo_mcp.experiments.launch import Job, LocalLauncher, Started, lock_owner, try_lock
 from arbo_mcp.experiments.layout import ExperimentLayout
@@ -44,6 +49,7 @@ from arbo_mcp.experiments.status import (
     read_status,
     started,
     status_table,
+    validated_count,
 )
 from arbo_mcp.workspace._atomic import write_atomic
 
@@ -76,6 +82,8 @@ class _Queued:
     planned: PlannedRun | None = None
     baseline: bl.Baseline | None = None
     baseline_file: Path | None = None
+    validates: str | None = None
+    """For a validation: the key of the run it validates."""
 
 
 class ExperimentRunner:
@@ -105,6 +113,9 @@ class ExperimentRunner:
         self._running: dict[str, tuple[Started, list[int]]] = {}
         self._states: dict[str, tuple[str, str]] = {}
         self._baselines: dict[str, tuple[bl.Baseline, str]] = {}
+        self._validations: dict[str, va.ValidationStage] = {}
+        self._later: list[_Queued] = []
+        """Validations of runs that finished while the runner drove: they go to the front of the queue."""
 
     def run(self) -> Outcome:
         """Run every unfinished run and missing baseline; return what finished and what failed."""
@@ -153,8 +164,11 @@ class ExperimentRunner:
             self._baselines[baseline.key] = (baseline, PENDING)
         for run in runs:
             self._states[run.key] = (PENDING, "")
+            if self.spec.validate_seeds:
+                self._validations[run.key] = va.ValidationStage(va.WAITING, list(self.spec.validate_seeds))
             if self._status(run).finished:
                 self._states[run.key] = (FINISHED, "")
+                queue += self._validation(run.key)
                 continue
             job = Job(
                 key=run.key,
@@ -166,6 +180,18 @@ class ExperimentRunner:
             )
             queue.append(_Queued(job, min(run.n_max, per_run), planned=run))
         return queue
+
+    def _validation(self, key: str) -> list[_Queued]:
+        """The validation job of finished run `key`, if the spec asks for one and it is not made yet."""
+        seeds = self.spec.validate_seeds
+        if not seeds:
+            return []
+        found = va.stage(self.layout.run_root(key), seeds)
+        self._validations[key] = found
+        if found.state not in va.TO_MAKE:
+            return []
+        slots = min(len(seeds), max(1, self.slots // self.parallel))
+        return [_Queued(va.job(self.layout, key, seeds, slots), slots, validates=key)]
 
     def _argv(self, run: PlannedRun) -> list[str]:
         root = self.layout.run_root(run.key)
@@ -184,6 +210,7 @@ class ExperimentRunner:
                 while queue or self._running:
                     queue = self._start_what_fits(queue)
                     self._reap(outcome)
+                    queue, self._later = self._later + queue, []
                     live.update(self._display(), refresh=True)
                     if queue or self._running:
                         time.sleep(POLL_S)
@@ -193,6 +220,9 @@ class ExperimentRunner:
                 self._reap(outcome)
         self.console.print(self._display())
         outcome.finished = [k for k, (s, _) in self._states.items() if s == FINISHED]
+        for key, found in self._validations.items():  # a validation that failed, or a record forged
+            if found.state in (va.FAILED, va.UNTRUSTED):
+                outcome.failed[f"validation {key}"] = found.note
         return outcome
 
     def _start_what_fits(self, queue: list[_Queued]) -> list[_Queued]:
@@ -236,8 +266,11 @@ class ExperimentRunner:
             self._free = sorted(self._free + slots)
             if key in self._baselines:
                 self._reap_baseline(key, code, handle, outcome)
+            elif key not in self._states:
+                self._reap_validation(key, code, handle, outcome)
             elif code == 0:
                 self._states[key] = (FINISHED, "")
+                self._later += self._validation(key)
             else:
                 why = "stopped" if outcome.stopped else f"exit {code}: {_last_line(handle.job.log)}"
                 state = STOPPED if outcome.stopped else FAILED
@@ -262,6 +295,20 @@ class ExperimentRunner:
         shown = f"{record.score:.4f}" if record.ok else f"failed ({record.error.kind})"
         self._baselines[key] = (baseline, f"{FINISHED} {shown}")
 
+    def _reap_validation(self, key: str, code: int, handle: Started, outcome: Outcome) -> None:
+        run = key.removeprefix("validation ")
+        seeds = list(self.spec.validate_seeds)
+        if code != 0:
+            state = va.PENDING if outcome.stopped else va.FAILED
+            why = "stopped" if outcome.stopped else f"exit {code}: {_last_line(handle.job.log)}"
+            self._validations[run] = va.ValidationStage(state, seeds, note=f"{why} (log: {handle.job.log})")
+            return
+        found = va.stage(self.layout.run_root(run), self.spec.validate_seeds)
+        if found.state != va.VALIDATED:
+            note = f"`arbo validate` ended, but the run's validation is {found.shown()}: {found.note}"
+            found = va.ValidationStage(va.FAILED, seeds, note=note)
+        self._validations[run] = found
+
     def _stop_all(self) -> None:
         for handle, _ in self._running.values():  # each child leads its own session: only we can stop it
             handle.interrupt()
@@ -278,6 +325,11 @@ class ExperimentRunner:
     def _set(self, item: _Queued, state: str, note: str) -> None:
         if item.baseline is not None:
             self._baselines[item.job.key] = (item.baseline, state)
+        elif item.validates is not None:
+            stage = va.RUNNING if state == RUNNING else va.PENDING
+            self._validations[item.validates] = va.ValidationStage(
+                stage, list(self.spec.validate_seeds), note=note
+            )
         else:
             self._states[item.job.key] = (state, note)
 
@@ -293,9 +345,11 @@ class ExperimentRunner:
             state, note = self._states.get(run.key, (PENDING, ""))
             if state != PENDING or not status.finished:
                 status.state, status.note = state, note or status.note
+            status.validation = self._validations.get(run.key)
             rows.append(status)
         title = (
-            f"experiment {self.spec.name}: {sum(r.state == FINISHED for r in rows)}/{len(rows)} runs finished, "
+            f"experiment {self.spec.name}: {sum(r.state == FINISHED for r in rows)}/{len(rows)} runs finished"
+            f"{validated_count(rows)}, "
             f"{sum(r.state == RUNNING for r in rows)} running "
             f"(parallel {self.parallel}, {self.launcher.where(self.capacity)})"
         )

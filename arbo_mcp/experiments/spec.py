@@ -29,7 +29,7 @@ NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 """An experiment's or an arm's name (a folder's): matched whole (`fullmatch`), so no newline ends it."""
 MAX_SEEDS = 100
 """Seeds one experiment may list: each is a run per arm and task, and the live table reads them all."""
-SPEC_KEYS = ("name", "task", "tasks", "seeds", "full_method", "arms")
+SPEC_KEYS = ("name", "task", "tasks", "seeds", "validate_seeds", "full_method", "arms")
 """The keys of the experiment itself; every other top-level key is a default `arbo run` option."""
 
 RUNNER_OWNED = {
@@ -122,6 +122,9 @@ class ExperimentSpec:
     """The arm the ablation table measures the others' losses against (docs/experiments.md)."""
     checked: dict[str, RunOptions] = field(repr=False, compare=False)
     """Each arm's options as checked (on the first task and seed; neither changes what is valid)."""
+    validate_seeds: tuple[int, ...] = ()
+    """The seeds each finished run's incumbent is retrained on (`arbo validate`); none: no validation.
+    Disjoint from `seeds`, so no validation seed is one a search selected with."""
 
     def options(self, arm: str) -> dict[str, Any]:
         return {**self.defaults, **self.arms[arm]}
@@ -164,6 +167,7 @@ def parse_spec(data: dict[str, Any], where: str = "the spec") -> ExperimentSpec:
         )
     task_list = _tasks(data, where)
     seeds = _seeds(data.get("seeds"), where)
+    validate_seeds = _validate_seeds(data, seeds, where)
     defaults = {k: v for k, v in data.items() if k not in SPEC_KEYS}
     _check_keys(defaults, where)
     arms = data.get("arms")
@@ -184,7 +188,7 @@ def parse_spec(data: dict[str, Any], where: str = "the spec") -> ExperimentSpec:
     full = data.get("full_method", next(iter(arms)))
     if full not in arms:
         raise SpecError(f"{where}: full_method = {full!r} is not an arm; the arms are {', '.join(arms)}")
-    return ExperimentSpec(name, task_list, seeds, dict(arms), defaults, full, checked)
+    return ExperimentSpec(name, task_list, seeds, dict(arms), defaults, full, checked, validate_seeds)
 
 
 def _tasks(data: dict[str, Any], where: str) -> tuple[str, ...]:
@@ -202,26 +206,50 @@ def _tasks(data: dict[str, Any], where: str) -> tuple[str, ...]:
     return tuple(found)
 
 
-def _seeds(seeds: object, where: str) -> tuple[int, ...]:
+def _seeds(seeds: object, where: str, key: str = "seeds") -> tuple[int, ...]:
+    what = "each run's training seed" if key == "seeds" else "each run's incumbent is retrained on each"
     if (
         not isinstance(seeds, list)
         or not seeds
         or not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds)
     ):
-        raise SpecError(f"{where}: set seeds = [0, 1, ...], a list of integers (each run's training seed)")
+        raise SpecError(f"{where}: set {key} = [0, 1, ...], a list of integers ({what})")
     if len(set(seeds)) != len(seeds):
-        raise SpecError(f"{where}: seeds {seeds} repeat a seed")
+        raise SpecError(f"{where}: {key} {seeds} repeat a seed")
     outside = [s for s in seeds if not 0 <= s <= SEED_MAX]
     if outside:
         raise SpecError(
-            f"{where}: seed {outside[0]} is outside 0 ... {SEED_MAX} (2^32 - 1), the seeds training takes"
+            f"{where}: {key}: seed {outside[0]} is outside 0 ... {SEED_MAX} (2^32 - 1), the seeds training takes"
         )
     if len(seeds) > MAX_SEEDS:
         raise SpecError(
-            f"{where}: {len(seeds)} seeds is more than one experiment takes ({MAX_SEEDS}): each is a run per "
-            "arm and task; split the seeds over several experiments (each with its own name)"
+            f"{where}: {key}: {len(seeds)} seeds is more than one experiment takes ({MAX_SEEDS}): each is a "
+            "training per arm and task; split the seeds over several experiments (each with its own name)"
         )
     return tuple(seeds)
+
+
+def _validate_seeds(data: dict[str, Any], seeds: tuple[int, ...], where: str) -> tuple[int, ...]:
+    """The validation seeds, none by default; refused where one is also a search seed: a score on the seed
+    selection picked the incumbent with is the optimistic number validation exists to replace."""
+    if "validate_seeds" not in data:
+        return ()
+    found = _seeds(data["validate_seeds"], where, "validate_seeds")
+    both = [s for s in found if s in seeds]
+    if both:
+        listed = ", ".join(map(str, both))
+        raise SpecError(
+            f"{where}: validate_seeds and seeds share seed{'s' if len(both) > 1 else ''} {listed}: a search "
+            "picked its incumbent on its own seed, so a validation on a search seed repeats the score it "
+            f"means to check. Use seeds no search uses, e.g. validate_seeds = {_disjoint(found, seeds)}"
+        )
+    return found
+
+
+def _disjoint(wanted: tuple[int, ...], taken: tuple[int, ...]) -> list[int]:
+    """As many seeds as `wanted`, none of them `taken`: the next ones after the search seeds."""
+    start = max(taken) + 1
+    return list(range(start, start + len(wanted)))
 
 
 def _check_keys(table: dict[str, Any], where: str) -> None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from arbo_mcp.experiments.validation import ValidationStage
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.runconfig import read_run_toml
 from arbo_mcp.workspace import (
@@ -47,6 +48,8 @@ class RunStatus:
     best: float | None = None
     state: str = PENDING
     note: str = ""
+    validation: ValidationStage | None = None
+    """The run's validation stage; None when the spec asks for none (no `validate_seeds`)."""
 
     @property
     def finished(self) -> bool:
@@ -101,12 +104,15 @@ _STYLE = {RUNNING: "bold cyan", FINISHED: "green", FAILED: "bold red", WAITING: 
 
 
 def status_table(rows: list[RunStatus], title: str | None = None) -> Table:
-    """arm, task, seed, state, round, samples, attempts and best so far: one line per run."""
+    """arm, task, seed, state, round, samples, attempts, best so far and the validation: one line per run."""
     many_tasks = len({r.task for r in rows}) > 1
+    validated = any(r.validation is not None for r in rows)
     table = Table(title=title, title_justify="left")
     for name in ("arm", *(["task"] if many_tasks else []), "seed", "state", "round", "samples", "attempts"):
         table.add_column(name, justify="right" if name in ("seed", "samples", "attempts") else "left")
     table.add_column("best so far", justify="right")
+    if validated:
+        table.add_column("validation", justify="right")
     table.add_column("note", overflow="fold")
     for r in rows:
         table.add_row(
@@ -118,6 +124,31 @@ def status_table(rows: list[RunStatus], title: str | None = None) -> Table:
             "-" if r.budget is None else f"{r.samples}/{r.budget}",
             "-" if r.max_attempts is None else f"{r.attempts}/{r.max_attempts}",
             "-" if r.best is None else f"{r.best:.4f}",
-            r.note,
+            *([_validation_cell(r.validation)] if validated else []),
+            _note(r),
         )
     return table
+
+
+def _validation_cell(stage: ValidationStage | None) -> str:
+    if stage is None:
+        return "-"
+    shown = stage.shown()
+    style = _STYLE.get({"validated": FINISHED, "untrusted": FAILED}.get(stage.state, stage.state), "")
+    return f"[{style}]{shown}[/]" if style else shown
+
+
+def _note(r: RunStatus) -> str:
+    """The run's note, and its validation's where the validation has something to say."""
+    stage = r.validation
+    if stage is None or not stage.note or stage.state in ("waiting", "validated"):
+        return r.note
+    return "; ".join(n for n in (r.note, f"validation: {stage.note}") if n)
+
+
+def validated_count(rows: list[RunStatus]) -> str:
+    """`, k/n validated` for a title, where the spec asks for validation; else nothing."""
+    stages = [r.validation for r in rows if r.validation is not None]
+    if not stages:
+        return ""
+    return f", {sum(v.state == 'validated' for v in stages)}/{len(stages)} validated"

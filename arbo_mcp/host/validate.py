@@ -4,8 +4,10 @@ The search trains every candidate with the run's one seed; a score from one seed
 how the reward does in general. Validation takes the incumbent (the highest-scoring candidate of the
 host's observation log, ties going to the earliest), reads its code from the commit that holds it (not
 from the working tree, which the agent may have changed since), trains it once per seed on the run's
-profile, one seed per CPU at a time, and writes `host/validation.json`: each seed's score or named
-failure, and the mean, standard deviation (sample, n-1), minimum and maximum over the seeds that scored.
+profile, one seed per CPU at a time (or on a Ray cluster), and writes `host/validation.json`: each seed's
+score or named failure, and the mean, standard deviation (sample, n-1), minimum and maximum over the seeds
+that scored. Each seed's result is kept in the run's signed result cache as it comes back, so a validation
+that was stopped trains only the seeds it had not finished when it is asked again.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -36,7 +38,8 @@ from arbo_mcp.workspace import (
 )
 
 if TYPE_CHECKING:
-    from oracle import SandboxLimits
+    from arbo_mcp.host.executor_options import ExecutorOptions
+    from oracle import CandidateResult, SandboxLimits
 
 SeedProgress = Callable[[int, int, int], None]
 """progress(seed, timesteps done, timesteps total), called from the thread that trains the seed."""
@@ -84,7 +87,14 @@ class SeedScore(BaseModel):
     seed: int
     score: float | None = Field(description="Acceptance metric of the best checkpoint; None if it failed.")
     error: CandidateError | None = Field(None, description="The named failure, or None if it scored.")
-    seconds: float = Field(description="Wall time of this seed's evaluation.")
+    seconds: float = Field(
+        description="Wall time of this seed's evaluation (of the training that made it, if cached)."
+    )
+    cached: bool = Field(
+        False,
+        description="True if the result was read from the run's result cache (trained before, e.g. by a "
+        "validation that was stopped), not retrained now.",
+    )
 
     @property
     def ok(self) -> bool:
@@ -183,10 +193,15 @@ def validate_run(
     workers: int | None = None,
     progress: SeedProgress | None = None,
     limits: SandboxLimits | None = None,
+    executor: ExecutorOptions | None = None,
 ) -> ValidationResult:
     """Train the run's incumbent once per seed, concurrently, and write `host/validation.json`.
 
-    A seed whose training fails is kept as a named failure and left out of the statistics.
+    Each seed's result goes through the run's own signed result cache (`host/cache/`): a seed trained
+    before (by an earlier validation that was stopped, or one asked again) is read back, not retrained,
+    so a validation stopped half-way resumes seed by seed. `executor` (default: this machine) says where
+    the seeds train; on a Ray cluster no per-seed progress is reported. A seed whose training fails is
+    kept as a named failure and left out of the statistics.
     """
     import oracle  # the trusted side alone pays for torch and SB3
 
@@ -203,44 +218,25 @@ def validate_run(
     task = tasks.make(config.task)
     task.spec.profile(config.profile)
     started = time.monotonic()
-    allowed = sorted(os.sched_getaffinity(0))
-    slots = max(1, min(workers or len(allowed), len(seeds)))
-    cpus: queue.SimpleQueue[int] = queue.SimpleQueue()
-    for k in range(slots):
-        cpus.put(allowed[k % len(allowed)])
-
-    def train(seed: int) -> SeedScore:
-        cpu = cpus.get()
-        began = time.monotonic()
-        try:
-            result = oracle.evaluate(
-                config.task,
-                code,
-                seed,
-                config.profile,
-                file=incumbent.file,
-                limits=limits,
-                progress=None if progress is None else lambda _f, done, total: progress(seed, done, total),
-                cpu=cpu,
-            )
-        except Exception as exc:  # one seed's crash must not lose the others' results
-            return SeedScore(
-                seed=seed,
-                score=None,
-                error=CandidateError(kind="internal", message=f"{type(exc).__name__}: {exc}"),
-                seconds=time.monotonic() - began,
-            )
-        finally:
-            cpus.put(cpu)
-        error = None
-        if result.error is not None:
-            error = CandidateError(
-                kind=result.error.kind, message=result.error.message, traceback=result.error.traceback
-            )
-        return SeedScore(seed=seed, score=result.score, error=error, seconds=result.seconds)
-
-    with ThreadPoolExecutor(max_workers=slots) as pool:
-        per_seed = list(pool.map(train, seeds))
+    key = load_key(layout.key)
+    # Only entries of the incumbent's code count; each is signed with the run's key, as the host's own.
+    cache = oracle.ResultCache(layout.cache, key=key, only=frozenset({incumbent.code_sha}))
+    found: dict[int, SeedScore] = {}
+    for seed in seeds:
+        kept = cache.get(config.task, config.profile, seed, incumbent.code_sha)
+        if kept is not None:
+            found[seed] = _seed_score(seed, kept, cached=True)
+    todo = [seed for seed in seeds if seed not in found]
+    job = _Job(config.task, config.profile, incumbent.file, code, limits)
+    if executor is None or executor.kind == "local":
+        trained = _train_here(job, todo, workers, progress)
+    else:
+        trained = _train_on(job, todo, executor)
+    for seed, (score, result) in zip(todo, trained, strict=True):
+        if result is not None:
+            cache.put(result)
+        found[seed] = score
+    per_seed = [found[seed] for seed in seeds]
     scores = [s.score for s in per_seed if s.ok]
     validation = ValidationResult(
         run_id=config.run_id,
@@ -259,8 +255,98 @@ def validate_run(
         created=datetime.now(UTC).isoformat(timespec="seconds"),
     )
     # Signed with the run's key, so `arbo report` can tell the host's validation from a forgery.
-    write_signed(validation_path(layout), load_key(layout.key), VALIDATION, config.run_id, validation)
+    write_signed(validation_path(layout), key, VALIDATION, config.run_id, validation)
     return validation
+
+
+class _Job(NamedTuple):
+    """What every seed's training shares: the incumbent on the run's task and profile."""
+
+    task: str
+    profile: str
+    file: str
+    code: str
+    limits: SandboxLimits | None
+
+
+_Trained = tuple[SeedScore, "CandidateResult | None"]
+"""One seed's score, and the oracle's result to cache (None when the oracle itself crashed)."""
+
+
+def _train_here(
+    job: _Job, seeds: list[int], workers: int | None, progress: SeedProgress | None
+) -> list[_Trained]:
+    """Each seed on a CPU of its own of this process's, `workers` at a time (default: one per CPU)."""
+    import oracle
+
+    if not seeds:
+        return []
+    allowed = sorted(os.sched_getaffinity(0))
+    slots = max(1, min(workers or len(allowed), len(seeds)))
+    cpus: queue.SimpleQueue[int] = queue.SimpleQueue()
+    for k in range(slots):
+        cpus.put(allowed[k % len(allowed)])
+
+    def train(seed: int) -> _Trained:
+        cpu = cpus.get()
+        began = time.monotonic()
+        try:
+            result = oracle.evaluate(
+                job.task,
+                job.code,
+                seed,
+                job.profile,
+                file=job.file,
+                limits=job.limits,
+                progress=None if progress is None else lambda _f, done, total: progress(seed, done, total),
+                cpu=cpu,
+            )
+        except Exception as exc:  # one seed's crash must not lose the others' results
+            error = CandidateError(kind="internal", message=f"{type(exc).__name__}: {exc}")
+            return SeedScore(seed=seed, score=None, error=error, seconds=time.monotonic() - began), None
+        finally:
+            cpus.put(cpu)
+        return _seed_score(seed, result), result
+
+    with ThreadPoolExecutor(max_workers=slots) as pool:
+        return list(pool.map(train, seeds))
+
+
+def _train_on(job: _Job, seeds: list[int], options: ExecutorOptions) -> list[_Trained]:
+    """Every seed at once on the executor `options` names (a Ray cluster: it places them)."""
+    import oracle
+    from oracle.errors import ExecutorUnavailable
+    from oracle.executors import CandidateJob
+
+    if not seeds:
+        return []
+    limits = job.limits or oracle.SandboxLimits()
+    jobs = [
+        CandidateJob(
+            task_id=job.task, code=job.code, file=job.file, seed=s, profile=job.profile, limits=limits
+        )
+        for s in seeds
+    ]
+    try:
+        executor = oracle.make_executor(
+            options.kind, address=options.ray_address, reconnect_timeout=options.reconnect_timeout
+        )
+        results = executor.run(jobs)
+    except ExecutorUnavailable as exc:
+        raise ValidationError(
+            f"{exc}; the seeds that finished are kept in the run's cache: run the same command again once "
+            "the cluster answers"
+        ) from None
+    return [(_seed_score(seed, result), result) for seed, result in zip(seeds, results, strict=True)]
+
+
+def _seed_score(seed: int, result: CandidateResult, cached: bool = False) -> SeedScore:
+    error = None
+    if result.error is not None:
+        error = CandidateError(
+            kind=result.error.kind, message=result.error.message, traceback=result.error.traceback
+        )
+    return SeedScore(seed=seed, score=result.score, error=error, seconds=result.seconds, cached=cached)
 
 
 def validation_path(layout: RunLayout) -> Path:

@@ -20,8 +20,8 @@ import tasks
 from arbo_mcp.experiments import baselines as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
-from arbo_mcp.experiments.report.validation import read_validation, unusable
 from arbo_mcp.experiments.signing import read_reference_point
+from arbo_mcp.experiments.validation import incumbent_of, read_validation, unusable
 from arbo_mcp.host.errors import HostKeyError, RunTomlError, UntrustedRecordError
 from arbo_mcp.host.provenance import verified_observations
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
@@ -76,11 +76,7 @@ class Run:
 
     def best(self) -> CandidateRecord | None:
         """The highest-scoring candidate (the first of equals): the incumbent the search returns."""
-        best = None
-        for candidate in self.candidates():
-            if candidate.ok and (best is None or candidate.score > best.score):
-                best = candidate
-        return best
+        return incumbent_of(self.candidates())
 
     def final_best(self) -> float | None:
         best = self.best()
