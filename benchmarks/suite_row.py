@@ -44,9 +44,9 @@ def second_point(task) -> str:
 
     if tasks.sparse_reward_file(task) is not None:
         return "sparse"
-    if hasattr(task, "fixed_time_score"):
+    if hasattr(task, "fixed_time_training_episodes"):
         return "fixed_time"
-    if task.spec.metric.key == "l2rpn_score":
+    if hasattr(task, "do_nothing_score"):
         return "do_nothing"
     return "untrained"
 
@@ -73,26 +73,13 @@ def run_job(task_id: str, which: str, seed: int, profile: str, cpu: int) -> dict
                 "best_at": result.best_checkpoint,
             }
     elif which == "fixed_time":
-        budget = spec.profile(profile)
-        # The SUMO seeds of the training episodes of this seed (tasks/traffic/simulation.py).
-        sumo_seeds = [(seed * 100_003 + k) % 2**31 for k in range(budget.episodes)]
-        import tempfile
-
-        from tasks.traffic.simulation import fixed_time_tripinfo
-
-        with tempfile.TemporaryDirectory() as tmp:
-            values = [
-                task.episode_metric(fixed_time_tripinfo(task.network, s, Path(tmp) / f"{s}.xml"))
-                for s in sumo_seeds
-            ]
+        # The SUMO seeds of the training episodes of this seed; scored as training is: the best episode.
+        values = task.fixed_time_training_episodes(seed, spec.profile(profile).episodes)
         line |= {"score": max(values), "mean_episode": statistics.fmean(values)}
     elif which == "do_nothing":
-        import numpy as np
-
-        # Action 0 of the grid's discrete action space is do-nothing; the windows are the scorer's.
+        # The windows are the scorer's held-out ones.
         episodes = spec.profile(profile).eval_episodes
-        seeds = [spec.metric.seed_base + i for i in range(episodes)]
-        line["score"] = task.evaluate_policy(lambda obs: np.zeros(len(obs), dtype=np.int64), seeds)
+        line["score"] = task.do_nothing_score([spec.metric.seed_base + i for i in range(episodes)])
     else:
         sys.path.insert(0, str(ROOT / "benchmarks"))
         from locomotion_table import untrained_score

@@ -31,7 +31,7 @@ def main() -> None:
     task = tasks.make(args.task)
     if not hasattr(task, "fixed_time_score"):
         parser.error(f"{args.task} is not a traffic task; choose one of the traffic-* tasks")
-    from tasks.traffic.simulation import fixed_time_tripinfo
+    from tasks.traffic.simulation import fixed_time_tripinfo, training_episode_seed
 
     budget = task.spec.profile(args.profile)
     code = tasks.reference_reward_file(task).read_text()
@@ -42,8 +42,7 @@ def main() -> None:
         values = []
         with tempfile.TemporaryDirectory() as tmp:
             for k in range(budget.episodes):
-                # The same SUMO seed as training episode k (tasks/traffic/simulation.py).
-                sumo_seed = (args.seed * 100_003 + k) % 2**31
+                sumo_seed = training_episode_seed(args.seed, k)  # the same demand as training episode k
                 record = fixed_time_tripinfo(task.network, sumo_seed, Path(tmp) / f"{k}.xml")
                 values.append(task.episode_metric(record))
                 bar.update(fixed, advance=1)

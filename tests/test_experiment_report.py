@@ -213,7 +213,9 @@ def test_a_log_that_does_not_verify_stops_the_report_naming_the_run(tmp_path):
 def test_a_task_without_a_sparse_reward_is_measured_against_its_untrained_policy(tmp_path):
     assert set(shipped_rewards("reacher")) == {"reference", "sparse"}
     assert set(shipped_rewards("walker_track")) == {"reference", "untrained"}
-    assert set(shipped_rewards("traffic-tiny")) == {"reference"}  # scored on training episodes
+    # Scored on training episodes: no untrained policy, but the network's fixed-time programmes.
+    assert set(shipped_rewards("traffic-tiny")) == {"reference", "fixed_time"}
+    assert set(shipped_rewards("grid_case14")) == {"reference", "do_nothing"}  # the suite row's zero
     layout = ExperimentLayout(tmp_path)
     baseline = Baseline("walker_track", "quick", "untrained", 0)
     assert measure(layout, [(baseline, None)], Console(file=io.StringIO())) == []

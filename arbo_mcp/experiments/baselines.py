@@ -1,11 +1,13 @@
 """The reference points of a report: the task's own shipped rewards, trained like any candidate.
 
-`reference` is the task's reference reward (the environment's hand-written one) and `sparse` its sparse
-reward where the task ships one; each is measured by `arbo evaluate`. A task without a sparse reward
-whose metric scores saved policies gets `untrained` instead: the policy PPO starts from
-(`python -m oracle.untrained`). Each is measured at the profile and seed of the runs it is drawn
-beside, and kept as `baselines/<task>/<profile>/<which>-s<seed>.json`, so a later run of the
-experiment, or a report, never measures it again.
+`reference` is the task's reference reward (the environment's hand-written one), measured by `arbo
+evaluate`, and beside it the task's second reference point, the first the task has of: its sparse
+reward (`sparse`, by `arbo evaluate`); a traffic network's fixed-time signal programmes (`fixed_time`)
+or the power grid's do-nothing operator (`do_nothing`), each played by `python -m
+arbo_mcp.experiments.controllers`; the policy PPO starts from (`untrained`, `python -m
+oracle.untrained`) for a task whose metric scores saved policies. Each is measured at the profile and
+seed of the runs it is drawn beside, and kept as `baselines/<task>/<profile>/<which>-s<seed>.json`, so
+a later run of the experiment, or a report, never measures it again.
 """
 
 from __future__ import annotations
@@ -16,24 +18,32 @@ from pathlib import Path
 from pydantic import ValidationError
 
 import tasks
+from arbo_mcp.experiments.controllers import DO_NOTHING, FIXED_TIME
 from arbo_mcp.experiments.launch import Job
 from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.experiments.signing import read_reference_point, write_reference_point
 from arbo_mcp.workspace import CandidateRecord
 
 REFERENCE, SPARSE, UNTRAINED = "reference", "sparse", "untrained"
-SECOND = (SPARSE, UNTRAINED)
-"""The second reference point: the sparse reward, or the untrained policy where there is none."""
+SECOND = (SPARSE, FIXED_TIME, DO_NOTHING, UNTRAINED)
+"""The second reference point, the first of these a task has (benchmarks/suite_row.py's order)."""
+UNTRAINED_MODULE, CONTROLLERS_MODULE = "oracle.untrained", "arbo_mcp.experiments.controllers"
+MEASURED_BY = {UNTRAINED: UNTRAINED_MODULE, FIXED_TIME: CONTROLLERS_MODULE, DO_NOTHING: CONTROLLERS_MODULE}
+"""The points that train nothing, each with the module that measures it (the others: `arbo evaluate`)."""
 
 
 def shipped_rewards(task_id: str) -> dict[str, Path | None]:
-    """The task's baselines by name: the reference reward's file, and the sparse reward's (or None for
-    the untrained policy, which has no file; neither for a task scored on its training episodes)."""
+    """The task's baselines by name: the reference reward's file, and the second point's (None for a
+    point that trains nothing: it has no file; no second point for a task that has none of them)."""
     task = tasks.make(task_id)
     found: dict[str, Path | None] = {REFERENCE: tasks.reference_reward_file(task)}
     sparse = tasks.sparse_reward_file(task)
     if sparse is not None:
         found[SPARSE] = sparse
+    elif hasattr(task, "fixed_time_training_episodes"):
+        found[FIXED_TIME] = None
+    elif hasattr(task, "do_nothing_score"):
+        found[DO_NOTHING] = None
     elif task.spec.metric.scored_on == "checkpoints":
         found[UNTRAINED] = None
     return found
@@ -57,7 +67,9 @@ class Baseline:
         name = f"baseline--{self.task}--{self.profile}--{self.which}-s{self.seed}"
         where = ["--task", self.task, "--profile", self.profile, "--seed", str(self.seed)]
         if self.which == UNTRAINED:
-            module, argv = "oracle.untrained", where
+            module, argv = UNTRAINED_MODULE, where
+        elif self.which in MEASURED_BY:
+            module, argv = MEASURED_BY[self.which], [self.which, *where]
         else:
             module, argv = "arbo_mcp.cli", ["evaluate", str(file), *where, "--json", "--no-rerun"]
         return Job(
@@ -67,7 +79,7 @@ class Baseline:
             lock=layout.locks / f"{name}.lock",
             stdout=result.with_name(f".{result.name}.part"),
             module=module,
-            trains=self.which != UNTRAINED,
+            trains=self.which not in MEASURED_BY,
         )
 
 

@@ -245,7 +245,7 @@ class ExperimentRunner:
             job = item.job
             if is_run:
                 job = dataclasses.replace(job, argv=self._argv(item.planned))
-            else:
+            elif job.stdout is not None:
                 job.stdout.parent.mkdir(parents=True, exist_ok=True)
             try:
                 handle = self.launcher.start(job, cpus, fd)

@@ -110,6 +110,10 @@ class GridCase14Task:
         """F: the mean L2RPN score of the greedy policy over the held-out windows of `seeds`."""
         return env.l2rpn_score([s for _, s in self.scenario_scores(policy, seeds)])
 
+    def do_nothing_score(self, seeds: Sequence[int]) -> float:
+        """F of the do-nothing operator (action 0 at every step: the competition score's zero) on `seeds`."""
+        return self.evaluate_policy(lambda obs: np.zeros(len(obs), dtype=np.int64), seeds)
+
     def scenario_scores(self, policy: Policy, seeds: Sequence[int]) -> list[tuple[str, float]]:
         """(window, score) per seed: seed HELD_OUT_SEED_BASE + i plays held-out window i."""
         from tasks.grid_case14.data import data_dir, load_anchors

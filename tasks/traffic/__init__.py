@@ -201,6 +201,13 @@ class TrafficTask:
             world.close()
         return float(np.mean(values))
 
+    def fixed_time_training_episodes(self, seed: int, episodes: int) -> list[float]:
+        """F of each of the first `episodes` training episodes of a run with `seed`, played by the network's
+        fixed-time programmes instead of a policy: the same SUMO seeds, so the same demand draws."""
+        from tasks.traffic.simulation import training_episode_seed
+
+        return [self.fixed_time_score([training_episode_seed(seed, k)]) for k in range(episodes)]
+
     def fixed_time_score(self, seeds: Sequence[int]) -> float:
         """F of the network's own fixed-time signal programmes (the second reference point)."""
         from tasks.traffic.simulation import fixed_time_tripinfo

@@ -30,6 +30,11 @@ def _libsumo():
     return libsumo
 
 
+def training_episode_seed(seed: int, episode: int) -> int:
+    """The SUMO seed of training episode `episode` (0, 1, ...) of a run trained with `seed`."""
+    return (seed * 100_003 + episode) % 2**31
+
+
 def sumo_command(network: Network, seed: int, tripinfo: Path) -> list[str]:
     folder = folder_of(network)
     return [
@@ -228,7 +233,9 @@ class NetworkEnv(gym.Env):
         _claim(self)
         sumo = _libsumo()
         self.tripinfo = self._records() / f"tripinfo_{self._episode:05d}.xml"
-        sumo.start(sumo_command(self.network, (self._seed * 100_003 + self._episode) % 2**31, self.tripinfo))
+        sumo.start(
+            sumo_command(self.network, training_episode_seed(self._seed, self._episode), self.tripinfo)
+        )
         self._running = True
         self._episode += 1
         lights = self.network.lights or sumo.trafficlight.getIDList()

@@ -12,7 +12,7 @@ from rich.console import Console
 from arbo_mcp.experiments import baselines as bl
 from arbo_mcp.experiments.report import comparisons, figures
 from arbo_mcp.experiments.report.comparisons import ALL_TASKS, across_tasks_tables, method, normalised_scores
-from arbo_mcp.experiments.report.data import Inputs, load, task_spec
+from arbo_mcp.experiments.report.data import LABELS, Inputs, load, task_spec
 from arbo_mcp.experiments.report.render import Section, markdown, page
 from arbo_mcp.experiments.report.stats import Bootstrap, iqm_estimate
 from arbo_mcp.experiments.report.tables import Table, task_tables
@@ -166,7 +166,7 @@ def _reference_lines(inputs: Inputs, task: str) -> list[tuple[float, str]]:
         lines.append((reference, "reference reward"))
     which, second = inputs.second(task)
     if second is not None:
-        lines.append((second, which.replace("_", " ")))
+        lines.append((second, LABELS[which]))
     return lines
 
 

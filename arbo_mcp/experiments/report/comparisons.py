@@ -12,7 +12,7 @@ from __future__ import annotations
 import itertools
 
 from arbo_mcp.experiments.baselines import REFERENCE
-from arbo_mcp.experiments.report.data import Headline, Inputs
+from arbo_mcp.experiments.report.data import LABELS, Headline, Inputs
 from arbo_mcp.experiments.report.stats import (
     POWER,
     Bootstrap,
@@ -209,11 +209,11 @@ def normaliser(inputs: Inputs, task: str) -> tuple[float, float] | str:
         return "the reference reward was not measured"
     if second is None:
         return (
-            "no second reference point was measured (a sparse reward, the untrained policy, a traffic "
-            "network's fixed-time programme)"
+            "no second reference point was measured (a sparse reward, a traffic network's fixed-time "
+            "programme, the grid's do-nothing operator, the untrained policy)"
         )
     if reference <= second:
-        return f"the reference reward ({fmt(reference)}) does not beat the {which} ({fmt(second)})"
+        return f"the reference reward ({fmt(reference)}) does not beat the {LABELS[which]} ({fmt(second)})"
     return second, reference
 
 
@@ -234,7 +234,8 @@ def normalisation_table(inputs: Inputs) -> Table:
             continue
         table.rows.append([task, inputs.headline(task), which, fmt(found[0]), fmt(found[1]), str(runs)])
     table.note = (
-        "0 is the task's second reference point (its sparse reward, else the untrained policy), 1 its "
+        "0 is the task's second reference point (its sparse reward, else a traffic network's fixed-time "
+        "programme, the grid's do-nothing operator or the untrained policy), 1 its "
         "reference reward, each the mean over the seeds measured. Each task's own headline score is "
         "normalised." + (" Left out of the aggregate: " + "; ".join(left_out) + "." if left_out else "")
     )

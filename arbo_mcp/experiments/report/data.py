@@ -28,12 +28,20 @@ from arbo_mcp.host.runconfig import RunConfig, read_run_toml
 from arbo_mcp.host.validate import ValidationResult
 from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, Observation, RunLayout
 
-FIXED_TIME, DO_NOTHING = "fixed_time", "do_nothing"
-SECOND_POINTS = (*bl.SECOND, FIXED_TIME, DO_NOTHING)
-"""The second reference point, the first of these measured: the sparse reward, the untrained policy, a
-traffic network's fixed-time programme, the power grid's do-nothing policy. (The runner does not
-measure the last two yet; a result kept under their names is read like the others.)"""
+SECOND_POINTS = bl.SECOND
+"""The second reference point, the first of these measured: the sparse reward, a traffic network's
+fixed-time programme, the power grid's do-nothing operator, the untrained policy (the order in which
+the runner picks the one it measures, so an experiment kept with an older runner's untrained policy for
+the grid reads that until its do-nothing point is measured)."""
 POINTS = (bl.REFERENCE, *SECOND_POINTS)
+LABELS = {
+    bl.REFERENCE: "reference reward",
+    bl.SPARSE: "sparse reward",
+    bl.FIXED_TIME: "fixed-time programme",
+    bl.DO_NOTHING: "do-nothing operator",
+    bl.UNTRAINED: "untrained policy",
+}
+"""How the report names each reference point."""
 Headline = Literal["validated", "final best"]
 
 

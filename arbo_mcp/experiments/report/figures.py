@@ -19,15 +19,11 @@ from collections.abc import Callable, Sequence
 import matplotlib.pyplot as plt
 import numpy as np
 
-from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
-from arbo_mcp.experiments.report.data import Inputs, task_spec
+from arbo_mcp.experiments.baselines import REFERENCE
+from arbo_mcp.experiments.report.data import LABELS, POINTS, Inputs, task_spec
 from arbo_mcp.experiments.report.stats import Bootstrap, Estimate, profile, profile_band
 
-_BASELINE_STYLE = {
-    REFERENCE: ("black", "reference reward"),
-    SPARSE: ("tab:gray", "sparse reward"),
-    UNTRAINED: ("tab:gray", "untrained policy"),
-}
+_BASELINE_STYLE = {which: ("black" if which == REFERENCE else "tab:gray", LABELS[which]) for which in POINTS}
 
 
 def _colors(n: int) -> list:

@@ -11,8 +11,8 @@ import statistics
 from dataclasses import dataclass, field
 from typing import get_args
 
-from arbo_mcp.experiments.baselines import REFERENCE, SPARSE, UNTRAINED
-from arbo_mcp.experiments.report.data import Arm, Inputs, Run, task_spec
+from arbo_mcp.experiments.baselines import REFERENCE
+from arbo_mcp.experiments.report.data import LABELS, POINTS, Arm, Inputs, Run, task_spec
 from arbo_mcp.workspace import FailureKind
 
 NA = "n/a"
@@ -53,7 +53,7 @@ def baselines_table(inputs: Inputs, task: str) -> Table:
         "The task's shipped rewards, trained like any candidate (same profile and seeds)",
         ["reward", *[f"seed {s}" for s in seeds], "mean"],
     )
-    for which in (REFERENCE, SPARSE, UNTRAINED):
+    for which in POINTS:
         found = dict(inputs.baseline_scores(task, which))
         if not found:
             continue
@@ -244,7 +244,7 @@ def normalised_table(inputs: Inputs, task: str) -> Table:
 
 def ablation_table(inputs: Inputs, task: str) -> Table:
     which, second = inputs.second(task)
-    named = "sparse reward" if which == SPARSE else "untrained policy"
+    named = LABELS[which]
     means = {a.name: arm_final_mean(a, task) for a in inputs.arms if a.on(task)}
     full = means.get(inputs.full_method)
     gain = None if full is None or second is None else full - second
@@ -263,7 +263,8 @@ def ablation_table(inputs: Inputs, task: str) -> Table:
         table.rows.append([name, fmt(value), fmt(loss)])
     if second is None:
         table.note = (
-            "n/a: neither a sparse reward nor an untrained policy was measured on this task. " + table.note
+            "n/a: no second reference point (sparse reward, fixed-time programme, do-nothing operator, "
+            "untrained policy) was measured on this task. " + table.note
         )
     elif gain is not None and gain <= 0:
         table.note = f"n/a: the full method did not beat the {named}. " + table.note
