@@ -46,10 +46,13 @@ arbo serve --run runs/<run-id> --http 127.0.0.1:8765   # streamable HTTP at /mcp
 
 - **stdio**: `arbo run` starts one server per agent run and writes the client's config for it
   ([agents](agents.md)); `arbo mcp-config --client NAME --run RUN` prints the entry for your own client.
-- **Streamable HTTP** at `/mcp`: every request needs `Authorization: Bearer <token>` (`--token`, else
-  `$ARBO_MCP_TOKEN`, else a new token printed once), and the Host and Origin headers must name the served
-  address (DNS-rebinding protection; add a browser origin with `--allowed-origin`). It binds 127.0.0.1
-  unless given another address and `--allow-remote`.
+- **Streamable HTTP** at `/mcp`: every request needs `Authorization: Bearer <token>`, and the Host and
+  Origin headers must name the served address (DNS-rebinding protection; add a browser origin with
+  `--allowed-origin`). `arbo serve` reads the token from a file only you can read (`--token-file FILE`,
+  its first line) or from the environment (`--token-env NAME`, default `$ARBO_MCP_TOKEN`), else makes
+  one and prints it once; it hands the token to the server in its environment, never on a command line,
+  which every local user can read in `/proc/PID/cmdline` (`--token` is refused with that sentence). It
+  binds 127.0.0.1 unless given another address and `--allow-remote`.
 - **Change notifications**: `arbo://round/current` and `arbo://observations` notify subscribers when they
   change, for both protocol eras (`resources/subscribe` and `subscriptions/listen`).
 - **Input checks**: every path, branch, id and size an agent sends passes `arbo_mcp/server/guard.py`, and

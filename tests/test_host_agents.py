@@ -238,9 +238,9 @@ async def test_a_persistent_agent_over_http_plays_every_round_of_an_agent_none_r
         while not (run / "workspace" / ".arbo" / "round.json").exists():
             await anyio.sleep(0.2)
     server = subprocess.Popen(
-        [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run), "--http", f"127.0.0.1:{port}",
-         "--token", "t0ken-for-tests"],
+        [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run), "--http", f"127.0.0.1:{port}"],
         cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env={**os.environ, "ARBO_MCP_TOKEN": "t0ken-for-tests"},  # never on a command line (issue 23 F9)
     )  # fmt: skip
     try:
         await wait_for_port("127.0.0.1", port)

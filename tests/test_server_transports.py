@@ -54,10 +54,11 @@ async def authed(url: str, token: str = TOKEN):
 async def http_server(run: Run, tmp_path: Path) -> AsyncIterator[str]:
     port = free_port()
     log = (tmp_path / "server.log").open("wb")
-    process = subprocess.Popen(
-        [*SERVER, "--run", str(run.root), "--http", f"127.0.0.1:{port}", "--token", TOKEN],
+    process = subprocess.Popen(  # the token in the environment: a command line is public (/proc/PID/cmdline)
+        [*SERVER, "--run", str(run.root), "--http", f"127.0.0.1:{port}"],
         stdout=log,
         stderr=log,
+        env={**os.environ, "ARBO_MCP_TOKEN": TOKEN},
     )
     try:
         await wait_for_port("127.0.0.1", port)
@@ -216,3 +217,105 @@ def test_the_cli_refuses_a_folder_that_is_not_a_run(tmp_path):
     result = subprocess.run([*SERVER, "--run", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert result.returncode == 2
     assert "not a run directory" in result.stderr
+
+
+# `arbo serve`: the token from a file or the environment, never on a command line (issue 23 F9).
+
+ARBO_SERVE = [sys.executable, "-m", "arbo_mcp.cli", "serve"]
+
+
+@contextlib.asynccontextmanager
+async def arbo_serve(run: Run, tmp_path: Path, *token_args: str, env: dict[str, str] | None = None):
+    """`arbo serve --http` on a free port (no sandbox: the token's path is what is tested), its URL."""
+    port = free_port()
+    log = (tmp_path / "serve.log").open("wb")
+    clean = {k: v for k, v in os.environ.items() if k != "ARBO_MCP_TOKEN"}
+    process = subprocess.Popen(
+        [
+            *ARBO_SERVE,
+            "--run",
+            str(run.root),
+            "--http",
+            f"127.0.0.1:{port}",
+            "--sandbox",
+            "none",
+            *token_args,
+        ],
+        stdout=log,
+        stderr=log,
+        env={**clean, **(env or {})},
+    )
+    try:
+        await wait_for_port("127.0.0.1", port)
+        yield process, f"http://127.0.0.1:{port}/mcp"
+    finally:
+        os.kill(process.pid, signal.SIGTERM)
+        process.wait(timeout=10)
+        log.close()
+
+
+def command_lines_with(secret: str) -> list[str]:
+    """Every process command line on this machine that holds `secret`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        try:
+            cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if secret.encode() in cmdline:
+            found.append(cmdline.replace(b"\0", b" ").decode(errors="replace"))
+    return found
+
+
+async def test_arbo_serve_reads_the_token_from_a_file_and_no_command_line_holds_it(run, tmp_path):
+    token = "file-token-" + os.urandom(8).hex()
+    secret = tmp_path / "token"
+    secret.write_text(token + "\n")
+    secret.chmod(0o600)
+    async with arbo_serve(run, tmp_path, "--token-file", str(secret)) as (process, url):
+        async with Client(authed(url, token=token)) as client:
+            assert structured(await client.call_tool("get_round", {}))["round"] == 3
+        assert (await post_initialize(url, Authorization="Bearer wrong")).status_code == 401
+        assert command_lines_with(token) == []
+        assert b"--token" not in Path(f"/proc/{process.pid}/cmdline").read_bytes()
+
+
+async def test_arbo_serve_reads_the_token_from_the_variable_it_is_told(run, tmp_path):
+    token = "env-token-" + os.urandom(8).hex()
+    async with arbo_serve(run, tmp_path, "--token-env", "MY_TOKEN", env={"MY_TOKEN": token}) as (_, url):
+        async with Client(authed(url, token=token)) as client:
+            assert structured(await client.call_tool("get_round", {}))["round"] == 3
+        assert command_lines_with(token) == []
+
+
+def serve_refusal(run: Run, *args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*ARBO_SERVE, "--run", str(run.root), "--http", "127.0.0.1:0", "--sandbox", "none", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, **(env or {})},
+    )
+
+
+def test_arbo_serve_refuses_a_token_on_its_command_line_saying_where_to_put_it(run):
+    done = serve_refusal(run, "--token", "t0ken")
+    assert done.returncode == 2
+    assert "a token on the command line is readable by every user of this machine" in done.stderr
+    assert "--token-file FILE" in done.stderr
+
+
+def test_arbo_serve_refuses_a_token_file_others_can_read_an_empty_one_and_a_missing_variable(run, tmp_path):
+    secret = tmp_path / "token"
+    secret.write_text("t0ken\n")
+    secret.chmod(0o644)
+    done = serve_refusal(run, "--token-file", str(secret))
+    assert done.returncode == 2
+    assert f"chmod 600 {secret}" in done.stderr
+    secret.write_text("\n")
+    secret.chmod(0o600)
+    assert "holds no usable token" in serve_refusal(run, "--token-file", str(secret)).stderr
+    assert "cannot read" in serve_refusal(run, "--token-file", str(tmp_path / "none")).stderr
+    missing = serve_refusal(run, "--token-env", "NO_SUCH_TOKEN_VARIABLE")
+    assert missing.returncode == 2
+    assert "$NO_SUCH_TOKEN_VARIABLE is not set" in missing.stderr
