@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 from rich.console import Console
 
+from arbo_mcp.experiments import estimate, isolation
 from arbo_mcp.experiments import validation as va
 from arbo_mcp.experiments.errors import ExperimentError
 from arbo_mcp.experiments.example import EXAMPLE
@@ -19,7 +20,7 @@ from arbo_mcp.experiments.spec import load_spec
 from arbo_mcp.experiments.status import RUNNING, read_status, status_table, validated_count
 from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
-from arbo_mcp.host.tables import print_json
+from arbo_mcp.host.tables import print_json, print_table, stdout_console
 
 
 @click.group("experiment")
@@ -68,26 +69,53 @@ def init(file: Path, force: bool) -> None:
     help="Runs at once [default: the CPUs candidates train on (this process's, or with --executor ray "
     "the cluster's) divided by the spec's largest N_max].",
 )
+@click.option(
+    "--dry-run",
+    is_flag=True,
+    help="Print the plan (runs, candidates, reference-point trainings, validations) and its estimated "
+    "CPU-hours and wall time at --parallel, and start nothing.",
+)
+@click.option(
+    "--unsafe-agent",
+    is_flag=True,
+    help='Accept arms whose spec switches the agent sandbox off (agent_sandbox = "none", unsafe_agent = '
+    "true): their agents run as you and could forge any arm's results. A spec cannot accept that itself.",
+)
 @executor_options
 def run_experiment(
-    spec_file: Path, experiments_dir: Path, parallel: int | None, executor: ExecutorOptions
+    spec_file: Path,
+    experiments_dir: Path,
+    parallel: int | None,
+    dry_run: bool,
+    unsafe_agent: bool,
+    executor: ExecutorOptions,
 ) -> None:
     """Run every arm x task x seed of SPEC, as many at once as --parallel allows.
 
     Run it again to continue: finished runs are skipped, unfinished ones resume where they stopped
     (with this invocation's --executor: a resumed experiment may train on another cluster). With
     --executor ray, every run's host and agent stay on this machine and its candidates train on the
-    cluster (docs/cluster.md).
+    cluster (docs/cluster.md). Before anything starts it prints what each arm's agent may see.
     """
     from arbo_mcp.experiments.runner import ExperimentRunner
 
     err = Console(stderr=True)
     try:
         spec = load_spec(spec_file)
+        views = isolation.arm_views(spec)
+        err.print(f"what each arm's agent may see ({isolation.SANDBOXED}):", highlight=False, soft_wrap=True)
+        for view in views:  # one line each, unwrapped: a log keeps it whole
+            err.print(f"  {view.describe(unsafe_agent)}", highlight=False, markup=False, soft_wrap=True)
+        refused = isolation.refusals(spec, views, unsafe_agent)
+        if refused and not dry_run:
+            raise click.ClickException("nothing was started:\n" + "\n".join(f"- {r}" for r in refused))
         launcher = _launcher(executor, err)
         runner = ExperimentRunner(
             spec, spec_file.read_text(), experiments_dir, parallel, launcher=launcher, console=err
         )
+        if dry_run:
+            _dry_run(runner, refused)
+            return
         err.print(f"experiment [bold]{runner.layout.root}[/] ({len(spec.runs())} runs)")
         outcome = runner.run()
     except (ExperimentError, HostError) as exc:  # a forged reference point: HostError's sentence
@@ -103,6 +131,29 @@ def run_experiment(
         sys.exit(1)
     validated = " and validated" if spec.validate_seeds else ""
     err.print(f"all {len(spec.runs())} runs finished{validated}: `arbo report {root}` compares the arms")
+
+
+def _dry_run(runner, refused: list[str]) -> None:
+    """The plan and its cost on stdout; nothing is started and no folder made."""
+    spec, layout = runner.spec, runner.layout
+    out = stdout_console()
+    found = estimate.plan(spec, layout)
+    where = runner.launcher.where(runner.capacity)
+    whole = estimate.estimate(found, runner.parallel, runner.slots)
+    out.print(
+        f"dry run of experiment {spec.name} (nothing started, nothing written): {len(spec.runs())} runs "
+        f"of {len(spec.arms)} arms x {len(spec.tasks)} tasks x {len(spec.seeds)} seeds"
+        + (f", each validated on {len(spec.validate_seeds)} seeds" if spec.validate_seeds else ""),
+        highlight=False,
+    )
+    print_table(estimate.estimate_table(whole, "the whole plan"), out)
+    out.print(estimate.summary(whole, runner.parallel, where), highlight=False)
+    if found.started:
+        left = estimate.estimate(found, runner.parallel, runner.slots, left=True)
+        print_table(estimate.estimate_table(left, f"left to do in {layout.root}"), out)
+        out.print(estimate.summary(left, runner.parallel, where), highlight=False)
+    if refused:
+        raise click.ClickException("the run would be refused:\n" + "\n".join(f"- {r}" for r in refused))
 
 
 def _launcher(executor: ExecutorOptions, err: Console) -> LocalLauncher:
