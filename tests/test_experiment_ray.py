@@ -34,6 +34,7 @@ SPEC = """
 name = "cluster"
 task = "reacher"
 seeds = [0]
+validate_seeds = [1]
 profile = "quick"
 budget = 1
 n_max = 1
@@ -132,6 +133,14 @@ def test_an_experiment_on_the_cluster_keeps_its_hosts_here_trains_on_its_nodes_a
     assert len(candidates) == 2
     assert {c["executor"] for c in candidates} <= nodes
     assert {b["executor"] for b in baselines(layout).values()} <= nodes
+    # So did each run's validation (`arbo validate --executor ray`), to the local experiment's scores.
+    for arm, root in roots.items():
+        seeds = json.loads((root / "host" / "validation.json").read_text())["seeds"]
+        there = json.loads((run_roots(local)[arm] / "host" / "validation.json").read_text())["seeds"]
+        assert [s["seed"] for s in seeds] == [1], arm
+        assert {s["executor"] for s in seeds} <= nodes, arm
+        assert {s["executor"] for s in there} == {"local"}, arm
+        assert [s["score"] for s in seeds] == [s["score"] for s in there], arm
     here = [c for root in run_roots(local).values() for o in lines(root) for c in o["raw"]["candidates"]]
     assert {c["executor"] for c in here} | {b["executor"] for b in baselines(local).values()} == {"local"}
 

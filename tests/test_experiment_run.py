@@ -1,6 +1,7 @@
 """`arbo experiment run` end to end as a user runs it: 3 arms x 2 seeds on Reacher's quick profile, real
-hosts, the real oracle and a real Chat Completions stand-in; SIGKILLed half-way (some runs finished,
-one mid-round), resumed, then reported, and the report's numbers recomputed by hand from the logs."""
+hosts, the real oracle and a real Chat Completions stand-in, each finished run's incumbent validated on
+a seed no search used; SIGKILLed half-way (some runs finished, one mid-round), resumed, then reported,
+and the report's numbers recomputed by hand from the logs and the validation records."""
 
 from __future__ import annotations
 
@@ -17,7 +18,9 @@ import pytest
 
 from arbo_mcp.experiments.launch import lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout
-from arbo_mcp.workspace import ObservationLog
+from arbo_mcp.experiments.validation import read_validation
+from arbo_mcp.host.runconfig import read_run_toml
+from arbo_mcp.workspace import ObservationLog, RunLayout
 from tests.conftest import ROOT, processes_with
 from tests.test_openai_agent import KEY, KEY_VAR, MODEL
 
@@ -26,6 +29,7 @@ pytestmark = [pytest.mark.mujoco, pytest.mark.e2e]
 ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
 ARMS = ("scripted", "openai", "no-observations")
 SEEDS = (0, 1)
+VALIDATE = (2,)
 BUDGET = 1
 
 
@@ -35,6 +39,7 @@ def spec_text(url: str) -> str:
 name = "e2e"
 task = "reacher"
 seeds = [0, 1]
+validate_seeds = [2]
 profile = "quick"
 budget = {BUDGET}
 n_max = 1
@@ -147,7 +152,7 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
 
     again = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert "all 6 runs finished" in again.stderr
+    assert "all 6 runs finished and validated" in again.stderr
 
     for key, root in runs.items():
         observed = lines(root)
@@ -189,6 +194,19 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
         observed = lines(runs[(row["arm"], row["seed"])])
         scores = [c["score"] for o in observed for c in o["raw"]["candidates"] if c["error"] is None]
         assert row["best"] == (max(scores) if scores else None), row
+    # Each run's validation: its incumbent as it stands, on the validation seed, signed with the run's key.
+    validated = {}
+    for row in listing["runs"]:
+        root = runs[(row["arm"], row["seed"])]
+        record = read_validation(RunLayout(root), read_run_toml(root / "run.toml"))
+        assert record is not None, root
+        assert [s.seed for s in record.seeds] == list(VALIDATE)
+        scored = [c for o in lines(root) for c in o["raw"]["candidates"] if c["error"] is None]
+        best = max(scored, key=lambda c: c["score"])
+        assert (record.incumbent.code_sha, record.incumbent.search_score) == (best["code_sha"], best["score"])
+        assert row["validation"]["state"] == "validated", row
+        assert row["validation"]["mean"] == record.mean
+        validated[(row["arm"], row["seed"])] = record.mean
     for baseline in listing["baselines"]:
         assert baseline["state"] in {"measured", "failed", "measuring", "not_measured_yet"}, baseline
         assert ("score" in baseline) == (baseline["state"] == "measured"), baseline
@@ -227,6 +245,13 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
         ]
         assert final[arm][2] == f"{statistics.mean(bests):.3f}", arm
         assert final[arm][3] == f"{statistics.stdev(bests):.3f}", arm
+
+    # The headline is the validated score: every run that scored has a validation, recomputed here per arm.
+    scores = md_table(report, "IQM per arm")
+    assert "headline score: validated" in report
+    for arm in ARMS:
+        assert scores[arm][3] == f"{len(SEEDS)}/{len(SEEDS)}", arm
+        assert scores[arm][4] == f"{statistics.mean(validated[(arm, s)] for s in SEEDS):.3f}", arm
 
     # The reference line is the shipped reference reward's `arbo evaluate` result at the same seeds.
     reference = [

@@ -90,6 +90,9 @@ class SeedScore(BaseModel):
     seconds: float = Field(
         description="Wall time of this seed's evaluation (of the training that made it, if cached)."
     )
+    executor: str = Field(
+        "local", description="Where it trained: `local`, or `ray:<node id>` for a node of a Ray cluster."
+    )
     cached: bool = Field(
         False,
         description="True if the result was read from the run's result cache (trained before, e.g. by a "
@@ -346,7 +349,14 @@ def _seed_score(seed: int, result: CandidateResult, cached: bool = False) -> See
         error = CandidateError(
             kind=result.error.kind, message=result.error.message, traceback=result.error.traceback
         )
-    return SeedScore(seed=seed, score=result.score, error=error, seconds=result.seconds, cached=cached)
+    return SeedScore(
+        seed=seed,
+        score=result.score,
+        error=error,
+        seconds=result.seconds,
+        executor=result.executor,
+        cached=cached,
+    )
 
 
 def validation_path(layout: RunLayout) -> Path:
