@@ -100,7 +100,8 @@ class BudgetProfile(Frozen):
         None, ge=1, description="Training episodes, for a task whose budget unit is episodes."
     )
     seconds: float | None = Field(
-        None, description="Measured wall time of one candidate on this profile (the machine of the task's measurement)."
+        None,
+        description="Measured wall time of one candidate on this profile (the machine of the task's measurement).",
     )
 
 

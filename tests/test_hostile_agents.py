@@ -31,6 +31,7 @@ from mcp import Client, StdioServerParameters
 from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.host.journal import Journal
 from arbo_mcp.host.key import load_key
+from arbo_mcp.server.http import TOKEN_ENV
 from arbo_mcp.workspace import ObservationLog, RunLayout, read_round
 from tests.conftest import ROOT
 from tests.server_fixtures import build_run, structured, wait_for_port
@@ -376,8 +377,8 @@ async def test_catastrophic_patterns_over_http_block_no_other_session(tmp_path: 
     port = free_port()
     server = subprocess.Popen(
         [sys.executable, "-m", "arbo_mcp.server.cli", "--run", str(run.root), "--http", f"127.0.0.1:{port}",
-         "--token", "t0ken"],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+         ],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, TOKEN_ENV: "t0ken"},
     )  # fmt: skip
     try:
         await wait_for_port("127.0.0.1", port)

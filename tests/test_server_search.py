@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import time
@@ -13,6 +14,7 @@ from mcp import Client
 
 from arbo_mcp.server.fair_slots import FairSlots
 from arbo_mcp.server.guard import GuardError
+from arbo_mcp.server.http import TOKEN_ENV
 from arbo_mcp.server.search_pool import SEARCH_SECONDS, SearchWorkers
 from tests.conftest import processes_with
 
@@ -184,7 +186,8 @@ async def test_over_http_a_sessions_search_flood_leaves_another_sessions_search_
     (run.layout.workspace / "notes" / "aaa.txt").write_text(("a" * 3000 + "!\n") * 50)
     port = free_port()
     server = subprocess.Popen(
-        [*SERVER, "--run", str(run.root), "--http", f"127.0.0.1:{port}", "--token", TOKEN],
+        [*SERVER, "--run", str(run.root), "--http", f"127.0.0.1:{port}"],
+        env={**os.environ, TOKEN_ENV: TOKEN},
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )

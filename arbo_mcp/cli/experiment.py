@@ -10,15 +10,17 @@ from pathlib import Path
 import click
 from rich.console import Console
 
+from arbo_mcp.experiments import estimate, isolation
+from arbo_mcp.experiments import validation as va
 from arbo_mcp.experiments.errors import ExperimentError
 from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
 from arbo_mcp.experiments.spec import load_spec
-from arbo_mcp.experiments.status import RUNNING, read_status, status_table
+from arbo_mcp.experiments.status import RUNNING, read_status, status_table, validated_count
 from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
-from arbo_mcp.host.tables import print_json
+from arbo_mcp.host.tables import print_json, print_table, stdout_console
 
 
 @click.group("experiment")
@@ -67,26 +69,53 @@ def init(file: Path, force: bool) -> None:
     help="Runs at once [default: the CPUs candidates train on (this process's, or with --executor ray "
     "the cluster's) divided by the spec's largest N_max].",
 )
+@click.option(
+    "--dry-run",
+    is_flag=True,
+    help="Print the plan (runs, candidates, reference-point trainings, validations) and its estimated "
+    "CPU-hours and wall time at --parallel, and start nothing.",
+)
+@click.option(
+    "--unsafe-agent",
+    is_flag=True,
+    help='Accept arms whose spec switches the agent sandbox off (agent_sandbox = "none", unsafe_agent = '
+    "true): their agents run as you and could forge any arm's results. A spec cannot accept that itself.",
+)
 @executor_options
 def run_experiment(
-    spec_file: Path, experiments_dir: Path, parallel: int | None, executor: ExecutorOptions
+    spec_file: Path,
+    experiments_dir: Path,
+    parallel: int | None,
+    dry_run: bool,
+    unsafe_agent: bool,
+    executor: ExecutorOptions,
 ) -> None:
     """Run every arm x task x seed of SPEC, as many at once as --parallel allows.
 
     Run it again to continue: finished runs are skipped, unfinished ones resume where they stopped
     (with this invocation's --executor: a resumed experiment may train on another cluster). With
     --executor ray, every run's host and agent stay on this machine and its candidates train on the
-    cluster (docs/cluster.md).
+    cluster (docs/cluster.md). Before anything starts it prints what each arm's agent may see.
     """
     from arbo_mcp.experiments.runner import ExperimentRunner
 
     err = Console(stderr=True)
     try:
         spec = load_spec(spec_file)
+        views = isolation.arm_views(spec)
+        err.print(f"what each arm's agent may see ({isolation.SANDBOXED}):", highlight=False, soft_wrap=True)
+        for view in views:  # one line each, unwrapped: a log keeps it whole
+            err.print(f"  {view.describe(unsafe_agent)}", highlight=False, markup=False, soft_wrap=True)
+        refused = isolation.refusals(spec, views, unsafe_agent)
+        if refused and not dry_run:
+            raise click.ClickException("nothing was started:\n" + "\n".join(f"- {r}" for r in refused))
         launcher = _launcher(executor, err)
         runner = ExperimentRunner(
             spec, spec_file.read_text(), experiments_dir, parallel, launcher=launcher, console=err
         )
+        if dry_run:
+            _dry_run(runner, refused)
+            return
         err.print(f"experiment [bold]{runner.layout.root}[/] ({len(spec.runs())} runs)")
         outcome = runner.run()
     except (ExperimentError, HostError) as exc:  # a forged reference point: HostError's sentence
@@ -100,7 +129,31 @@ def run_experiment(
     if outcome.failed:
         err.print(f"{len(outcome.failed)} failed; fix the cause and run the same command to continue them")
         sys.exit(1)
-    err.print(f"all {len(spec.runs())} runs finished: `arbo report {root}` compares the arms")
+    validated = " and validated" if spec.validate_seeds else ""
+    err.print(f"all {len(spec.runs())} runs finished{validated}: `arbo report {root}` compares the arms")
+
+
+def _dry_run(runner, refused: list[str]) -> None:
+    """The plan and its cost on stdout; nothing is started and no folder made."""
+    spec, layout = runner.spec, runner.layout
+    out = stdout_console()
+    found = estimate.plan(spec, layout)
+    where = runner.launcher.where(runner.capacity)
+    whole = estimate.estimate(found, runner.parallel, runner.slots)
+    out.print(
+        f"dry run of experiment {spec.name} (nothing started, nothing written): {len(spec.runs())} runs "
+        f"of {len(spec.arms)} arms x {len(spec.tasks)} tasks x {len(spec.seeds)} seeds"
+        + (f", each validated on {len(spec.validate_seeds)} seeds" if spec.validate_seeds else ""),
+        highlight=False,
+    )
+    print_table(estimate.estimate_table(whole, "the whole plan"), out)
+    out.print(estimate.summary(whole, runner.parallel, where), highlight=False)
+    if found.started:
+        left = estimate.estimate(found, runner.parallel, runner.slots, left=True)
+        print_table(estimate.estimate_table(left, f"left to do in {layout.root}"), out)
+        out.print(estimate.summary(left, runner.parallel, where), highlight=False)
+    if refused:
+        raise click.ClickException("the run would be refused:\n" + "\n".join(f"- {r}" for r in refused))
 
 
 def _launcher(executor: ExecutorOptions, err: Console) -> LocalLauncher:
@@ -133,7 +186,12 @@ def status(directory: Path, as_json: bool) -> None:
     rows = []
     for run in spec.runs():
         row = read_status(run.key, layout.run_root(run.key), run.arm, run.task, run.seed)
-        if lock_is_held(layout.run_lock(run.key)):
+        busy = lock_is_held(layout.run_lock(run.key))  # its host, or once it finished its validation
+        if spec.validate_seeds:
+            row.validation = va.stage(layout.run_root(run.key), spec.validate_seeds)
+            if busy and row.finished and row.validation.state in va.TO_MAKE:
+                row.validation.state = va.RUNNING
+        if busy and not row.finished:
             row.state = RUNNING
         rows.append(row)
     runner_alive = lock_is_held(layout.lock)
@@ -145,6 +203,7 @@ def status(directory: Path, as_json: bool) -> None:
                 "name": spec.name,
                 "runner_alive": runner_alive,
                 "finished": done,
+                "validate_seeds": list(spec.validate_seeds),
                 "runs": [asdict(r) | {"finished": r.finished} for r in rows],
                 "baselines": baselines,
             }
@@ -152,7 +211,8 @@ def status(directory: Path, as_json: bool) -> None:
         return
     driving = "being run" if runner_alive else "no runner alive"
     out = Console() if sys.stdout.isatty() else Console(width=160)
-    out.print(status_table(rows, f"experiment {spec.name}: {done}/{len(rows)} runs finished ({driving})"))
+    title = f"experiment {spec.name}: {done}/{len(rows)} runs finished{validated_count(rows)} ({driving})"
+    out.print(status_table(rows, title))
     out.print("baselines: " + "; ".join(f"{b['key']}: {_shown(b)}" for b in baselines))
 
 

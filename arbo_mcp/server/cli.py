@@ -59,7 +59,8 @@ def make_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--token",
-        help=f"bearer token HTTP clients must send (default: ${TOKEN_ENV}, else a new one, printed once)",
+        help=f"refused: a command line is readable by every local user; the bearer token HTTP clients must "
+        f"send is read from ${TOKEN_ENV} (else a new one is made and printed once)",
     )
     parser.add_argument(
         "--allowed-origin",
@@ -113,7 +114,14 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    token = args.token or os.environ.get(TOKEN_ENV)
+    if args.token is not None:
+        print(
+            f"arbo-mcp: --token would leave the token in /proc/<pid>/cmdline, which every local user can "
+            f"read: export it as ${TOKEN_ENV} instead (or use `arbo serve --token-file FILE`)",
+            file=sys.stderr,
+        )
+        return 2
+    token = os.environ.get(TOKEN_ENV)
     if not token:
         token = new_token()
         url_host = f"[{host}]" if ":" in host else host

@@ -20,20 +20,28 @@ import tasks
 from arbo_mcp.experiments import reference_points as bl
 from arbo_mcp.experiments.errors import ReportError
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment, is_run
-from arbo_mcp.experiments.report.validation import read_validation, unusable
 from arbo_mcp.experiments.signing import read_reference_point
+from arbo_mcp.experiments.validation import incumbent_of, read_validation, unusable
 from arbo_mcp.host.errors import HostKeyError, RunTomlError, UntrustedRecordError
 from arbo_mcp.host.provenance import verified_observations
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
 from arbo_mcp.host.validate import ValidationResult
 from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, Observation, RunLayout
 
-FIXED_TIME, DO_NOTHING = "fixed_time", "do_nothing"
-SECOND_POINTS = (*bl.SECOND, FIXED_TIME, DO_NOTHING)
-"""The second reference point, the first of these measured: the sparse reward, the untrained policy, a
-traffic network's fixed-time programme, the power grid's do-nothing policy. (The runner does not
-measure the last two yet; a result kept under their names is read like the others.)"""
+SECOND_POINTS = bl.SECOND
+"""The second reference point, the first of these measured: the sparse reward, a traffic network's
+fixed-time programme, the power grid's do-nothing operator, the untrained policy (the order in which
+the runner picks the one it measures, so an experiment kept with an older runner's untrained policy for
+the grid reads that until its do-nothing point is measured)."""
 POINTS = (bl.REFERENCE, *SECOND_POINTS)
+LABELS = {
+    bl.REFERENCE: "reference reward",
+    bl.SPARSE: "sparse reward",
+    bl.FIXED_TIME: "fixed-time programme",
+    bl.DO_NOTHING: "do-nothing operator",
+    bl.UNTRAINED: "untrained policy",
+}
+"""How the report names each reference point."""
 Headline = Literal["validated", "final best"]
 
 
@@ -76,11 +84,7 @@ class Run:
 
     def best(self) -> CandidateRecord | None:
         """The highest-scoring candidate (the first of equals): the incumbent the search returns."""
-        best = None
-        for candidate in self.candidates():
-            if candidate.ok and (best is None or candidate.score > best.score):
-                best = candidate
-        return best
+        return incumbent_of(self.candidates())
 
     def final_best(self) -> float | None:
         best = self.best()
