@@ -42,6 +42,10 @@ def arbo_run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
     )
 
 
+def parent_of(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
 def observations(run: Path) -> list[dict]:
     return [json.loads(line) for line in (run / "host" / "observations.jsonl").read_text().splitlines()]
 
@@ -251,7 +255,8 @@ def test_resume_after_sigkill_during_training_equals_an_uninterrupted_run(
             assert time.monotonic() < deadline, "no learner wrote a checkpoint within 120 s"
             assert host.poll() is None
             time.sleep(0.002)
-        learners = processes_with("oracle.learner")
+        # This host's learners only: another run on the machine (a benchmark, a search) trains too.
+        learners = [pid for pid in processes_with("oracle.learner") if parent_of(pid) == host.pid]
         for pid in learners:
             os.kill(pid, signal.SIGSTOP)
         # The profile's last checkpoint, written when training ends.
