@@ -70,14 +70,17 @@ def main() -> None:
     ):
         job = bar.add_task(reward.name, total=total)
         kept = Path(tmp) / "best.pt"
-        result = oracle.evaluate(
-            TASK,
-            reward.read_text(),
-            args.seed,
-            args.profile,
+        job = oracle.CandidateJob(
+            task_id=TASK,
+            code=reward.read_text(),
             file=reward.name,
+            seed=args.seed,
+            profile=args.profile,
             timesteps=args.timesteps,
-            keep_policy=kept,
+            keep_policy=str(kept),
+        )
+        result = oracle.evaluate(
+            job,
             progress=lambda _f, done, _t: bar.update(job, completed=done),
         )
         if result.error is not None:

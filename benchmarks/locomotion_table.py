@@ -45,12 +45,15 @@ def main() -> None:
         console=Console(stderr=True),
     ) as bar:
         job = bar.add_task("reference_reward.py", total=total)
-        result = oracle.evaluate(
-            args.task,
-            tasks.reference_reward_file(task).read_text(),
-            args.seed,
-            args.profile,
+        job = oracle.CandidateJob(
+            task_id=args.task,
+            code=tasks.reference_reward_file(task).read_text(),
             file="reference_reward.py",
+            seed=args.seed,
+            profile=args.profile,
+        )
+        result = oracle.evaluate(
+            job,
             progress=lambda _file, done, _total: bar.update(job, completed=done),
         )
     if result.error is not None:

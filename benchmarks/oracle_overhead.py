@@ -109,19 +109,17 @@ def _window(stamps: list[tuple[float, float, float, int]]) -> dict:
 
 def run_oracle(task_id: str, profile: str, timesteps: int, seed: int, cpu: int) -> dict:
     import tasks
-    from oracle import evaluate
+    from oracle import CandidateJob, evaluate
 
     os.sched_setaffinity(0, {cpu})
     task = tasks.make(task_id)
     code = tasks.reference_reward_file(task).read_text()
     stamps: list[tuple[float, float, float, int]] = []
+    job = CandidateJob(
+        task_id=task_id, code=code, file="reward.py", seed=seed, profile=profile, timesteps=timesteps, cpu=cpu
+    )
     result = evaluate(
-        task_id,
-        code,
-        seed,
-        profile,
-        timesteps=timesteps,
-        cpu=cpu,
+        job,
         progress=lambda _file, done, total: stamps.append(_stamp(stamps, done, total)),
     )
     returned = time.monotonic()
@@ -139,8 +137,8 @@ def run_oracle(task_id: str, profile: str, timesteps: int, seed: int, cpu: int) 
 def run_per_step(task_id: str, profile: str, timesteps: int, seed: int, cpu: int) -> dict:
     import tasks
     from oracle import SandboxLimits
-    from oracle.evaluation import run_learner
     from oracle.messages import DoneEvent, LearnerJob, ProgressEvent
+    from oracle.training import run_learner
 
     os.sched_setaffinity(0, {cpu})
     code = tasks.reference_reward_file(tasks.make(task_id)).read_text()
@@ -278,7 +276,7 @@ def bench_off_policy(task_id: str, args: argparse.Namespace, cores: list[int]) -
 
 
 def spawn(side: str, args: argparse.Namespace, task_id: str, timesteps: int, cpu: int) -> subprocess.Popen:
-    from oracle.evaluation import TRUSTED_ENV
+    from oracle.children import TRUSTED_ENV
 
     env = {**os.environ, **TRUSTED_ENV}  # what the oracle gives its learner, so every side gets it
     command = [sys.executable, __file__, "--side", side, "--task", task_id, "--timesteps", str(timesteps)]

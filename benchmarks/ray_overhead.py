@@ -50,14 +50,18 @@ def side(args: argparse.Namespace) -> None:
     pair = [("reward1.py", reference), ("reward2.py", reference.replace("-1.0 * float(", "-0.5 * float("))]
     executor = oracle.make_executor(args.side)
     started = time.monotonic()
-    results = oracle.evaluate_batch(
-        args.task,
-        pair[: args.count],
-        seed=args.seed,
-        profile=args.profile,
-        timesteps=args.timesteps,
-        executor=executor,
-    )
+    jobs = [
+        oracle.CandidateJob(
+            task_id=args.task,
+            code=code,
+            file=file,
+            seed=args.seed,
+            profile=args.profile,
+            timesteps=args.timesteps,
+        )
+        for file, code in pair[: args.count]
+    ]
+    results = oracle.evaluate_batch(jobs, executor=executor)
     wall = time.monotonic() - started
     own = resource.getrusage(resource.RUSAGE_SELF)
     child = resource.getrusage(resource.RUSAGE_CHILDREN)  # the Ray driver, or the local oracle's children

@@ -40,7 +40,7 @@ TARGET_RATIO = 0.95
 
 def run_side(side: str, profile: str, timesteps: int, seed: int) -> dict:
     import tasks
-    from oracle import evaluate
+    from oracle import CandidateJob, evaluate
     from oracle.recording import RecordingSpec
 
     task = tasks.make("reacher")
@@ -48,13 +48,17 @@ def run_side(side: str, profile: str, timesteps: int, seed: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="arbo-bench-rerun-") as scratch:
         spec = RecordingSpec("bench", scratch, "candidates/1/reward1.py") if side == "on" else None
         stamps: list[tuple[float, int]] = []
-        result = evaluate(
-            "reacher",
-            code,
-            seed,
-            profile,
+        job = CandidateJob(
+            task_id="reacher",
+            code=code,
+            file="reward.py",
+            seed=seed,
+            profile=profile,
             timesteps=timesteps,
             recording=spec,
+        )
+        result = evaluate(
+            job,
             progress=lambda _file, done, _total: stamps.append((time.monotonic(), done)),
         )
         written = sum(f.stat().st_size for f in Path(scratch).glob("*.rrd"))
@@ -88,7 +92,7 @@ def main() -> None:
         print(json.dumps(run_side(args.side, args.profile, args.timesteps, args.seed)))
         return
 
-    from oracle.evaluation import TRUSTED_ENV
+    from oracle.children import TRUSTED_ENV
 
     began = time.monotonic()
     env = {**os.environ, **TRUSTED_ENV}

@@ -63,7 +63,10 @@ def run_job(task_id: str, which: str, seed: int, profile: str, cpu: int) -> dict
     line: dict = {"task": task_id, "profile": profile, "seed": seed, "which": which}
     if which in ("reference", "sparse"):
         path = tasks.reference_reward_file(task) if which == "reference" else tasks.sparse_reward_file(task)
-        result = oracle.evaluate(task_id, path.read_text(), seed, profile, file=path.name, cpu=cpu)
+        job = oracle.CandidateJob(
+            task_id=task_id, code=path.read_text(), file=path.name, seed=seed, profile=profile, cpu=cpu
+        )
+        result = oracle.evaluate(job)
         if result.error is not None:
             line["failure"] = f"{result.error.kind}: {result.error.message}"
         else:

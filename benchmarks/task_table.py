@@ -58,15 +58,18 @@ def main() -> None:
             with lock:
                 bar.update(jobs[file], completed=done)
 
-        results = oracle.evaluate_batch(
-            args.task,
-            candidates,
-            args.seed,
-            args.profile,
-            workers=args.workers,
-            progress=progress,
-            timesteps=args.timesteps,
-        )
+        jobs = [
+            oracle.CandidateJob(
+                task_id=args.task,
+                code=code,
+                file=file,
+                seed=args.seed,
+                profile=args.profile,
+                timesteps=args.timesteps,
+            )
+            for file, code in candidates
+        ]
+        results = oracle.evaluate_batch(jobs, progress=progress, executor=oracle.LocalExecutor(args.workers))
     key = task.spec.metric.key
     print(f"| reward | {key} (best checkpoint) | at timestep | {key} final | wall time per candidate |")
     print("|---|---|---|---|---|")

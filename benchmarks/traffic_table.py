@@ -49,11 +49,9 @@ def main() -> None:
                 bar.update(fixed, advance=1)
         job = bar.add_task("reference_reward.py", total=budget.timesteps)
         result = oracle.evaluate(
-            args.task,
-            code,
-            args.seed,
-            args.profile,
-            file="reference_reward.py",
+            oracle.CandidateJob(
+                task_id=args.task, code=code, file="reference_reward.py", seed=args.seed, profile=args.profile
+            ),
             progress=lambda _f, done, _t: bar.update(job, completed=done),
         )
     print(

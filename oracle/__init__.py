@@ -1,10 +1,10 @@
 """The trusted oracle: train a candidate reward in a sandbox, score it with the task's fixed metric."""
 
-from oracle.batch import evaluate_batch
 from oracle.cache import ResultCache
 from oracle.errors import CandidateFailure, FailureKind, OracleError
-from oracle.evaluation import Progress, evaluate
-from oracle.executors import Executor, LocalExecutor, make_executor
+from oracle.evaluation import evaluate
+from oracle.executors import Executor, LocalExecutor, evaluate_batch, make_executor
+from oracle.job import CandidateJob, Progress
 from oracle.normalise import code_sha, normalised_code
 from oracle.results import CandidateError, CandidateResult, Series
 from oracle.sandbox import SandboxLimits, namespaces_available
@@ -12,6 +12,7 @@ from oracle.sandbox import SandboxLimits, namespaces_available
 __all__ = [
     "CandidateError",
     "CandidateFailure",
+    "CandidateJob",
     "CandidateResult",
     "Executor",
     "FailureKind",

@@ -8,16 +8,20 @@ sandboxed reward worker computes the rewards, for a whole rollout in one batch a
 
 from __future__ import annotations
 
+import bisect
 import hashlib
 import os
 import sys
 import time
 import traceback
 from collections import deque
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 from pydantic import BaseModel
+from stable_baselines3.common.callbacks import BaseCallback
 
 from oracle.errors import CandidateFailure
 from oracle.messages import (
@@ -29,6 +33,7 @@ from oracle.messages import (
     LearnerJob,
     ProgressEvent,
 )
+from oracle.relay import RewardRelay
 from oracle.results import Series
 from oracle.sandbox import RewardWorker, set_parent_death_signal
 from tasks.state import EPISODE_KEY
@@ -54,38 +59,134 @@ def reward_batch(job: LearnerJob, algorithm: str) -> str:
     return job.reward_batch or ("rollout" if algorithm == "PPO" else "step")
 
 
+@dataclass(frozen=True)
+class CheckpointPlan:
+    """When the policy is saved for the scorer: at the first rollout start at or past each threshold
+    (the policy there is the one the last update made), and once more when training ends."""
+
+    thresholds: tuple[int, ...]
+    """Timesteps, rising; the last is the budget, which the save at the end of training serves."""
+
+    @classmethod
+    def even(cls, total: int, count: int) -> CheckpointPlan:
+        """`count` checkpoints evenly spaced over `total` timesteps, the last at the end."""
+        return cls(tuple(round(total * (k + 1) / count) for k in range(count)))
+
+    def passed(self, timesteps: int) -> int:
+        """How many thresholds `timesteps` has reached."""
+        return bisect.bisect_right(self.thresholds, timesteps)
+
+
+class Checkpoints:
+    """Saves the policy with its observation statistics, hashes the file and reports it to the oracle."""
+
+    def __init__(self, events: EventStream, model, env, normalize_obs: bool, folder: Path):
+        self.events, self.model, self.env = events, model, env
+        self.normalize_obs, self.folder = normalize_obs, folder
+
+    def save(self, timesteps: int) -> None:
+        path = self.folder / f"step_{timesteps:09d}.pt"
+        obs_rms = self.env.obs_rms if self.normalize_obs else None
+        torch.save(
+            {
+                "policy": self.model.policy.state_dict(),
+                "obs_mean": torch.as_tensor(obs_rms.mean if obs_rms else np.zeros(1)),
+                "obs_var": torch.as_tensor(obs_rms.var if obs_rms else np.ones(1)),
+                "normalize_obs": self.normalize_obs,
+                "clip_obs": float(self.env.clip_obs),
+                "epsilon": float(self.env.epsilon),
+                "timesteps": timesteps,
+            },
+            path,
+        )
+        self.events.emit(CheckpointEvent(timesteps=timesteps, path=str(path), sha256=_sha256(path)))
+
+    def episode(self, timesteps: int, record: str) -> None:
+        """A training episode ended: its record (the task's own metric input, SUMO's trip records, which
+        the clean scorer reads) and the policy at its end."""
+        self.events.emit(EpisodeEvent(timesteps=timesteps, path=record, sha256=_sha256(Path(record))))
+        self.save(timesteps)
+
+
+class Curves:
+    """The reward curves of training, a point per rollout (or per `record_every` timesteps), the log's
+    last lines, and the timesteps trained so far, each point sent to the oracle as it is made."""
+
+    def __init__(self, events: EventStream, total: int, record_every: int):
+        self.events, self.total, self.record_every = events, total, record_every
+        self.log: deque[str] = deque(maxlen=LOG_LINES)
+        self.points: dict[str, dict[str, list]] = {}
+        self.timesteps = 0
+        self.recorded = 0
+        self.started = time.monotonic()
+
+    def rollout_end(self, t: int, take_means) -> None:
+        self.timesteps = t
+        if self.record_every and t - self.recorded < self.record_every:
+            return
+        self.recorded = t
+        means = take_means()
+        for key, value in means.items():
+            curve = self.points.setdefault(key, {"timesteps": [], "values": []})
+            curve["timesteps"].append(t)
+            curve["values"].append(value)
+        fps = t / max(time.monotonic() - self.started, 1e-9)
+        terms = "  ".join(f"{k} {v:+.4f}" for k, v in means.items())
+        self.log.append(f"{t:>9} steps  {fps:6.0f} steps/s  {terms}")
+        self.events.emit(ProgressEvent(timesteps=t, total=self.total, means=means))
+
+    def series(self) -> dict[str, Series]:
+        return {name: Series(**curve) for name, curve in self.points.items()}
+
+
+class Recorder(BaseCallback):
+    """The learner's one SB3 callback: checkpoints by the plan, episode records as they end, curves."""
+
+    def __init__(self, plan: CheckpointPlan, checkpoints: Checkpoints, curves: Curves, relay: RewardRelay):
+        super().__init__()
+        self.plan, self.checkpoints, self.curves, self.relay = plan, checkpoints, curves, relay
+        self.saved = 0
+        """Thresholds already served by a checkpoint."""
+
+    def _on_step(self) -> bool:
+        record = self.locals["infos"][0].get(EPISODE_KEY)
+        if record is not None:
+            self.checkpoints.episode(self.num_timesteps, record)
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # Called after the previous rollout's update: the policy here is the one that update made.
+        passed = self.plan.passed(self.num_timesteps)
+        if passed > self.saved:
+            self.saved = passed
+            self.checkpoints.save(self.num_timesteps)
+
+    def _on_rollout_end(self) -> None:
+        # After the rollout buffer computed returns: with rewards per rollout, after they came.
+        self.curves.rollout_end(self.num_timesteps, self.relay.take_means)
+
+
 def train(job: LearnerJob, events: EventStream) -> None:
-    import torch
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.utils import set_random_seed
-    from stable_baselines3.common.vec_env import DummyVecEnv
 
     import tasks
     from oracle.algorithms import build_model, pin
-    from oracle.relay import RewardRelay
 
     pin(job.cpu)
     task = tasks.make(job.task)
     spec = task.spec
     training = spec.training
-    budget = spec.profile(job.profile)
-    total = job.timesteps
     workdir = Path(job.workdir)
     checkpoint_dir = workdir / "checkpoints"
     checkpoint_dir.mkdir(mode=0o700, exist_ok=True)
-    fields = [(f.name, f.shape) for f in spec.state]
     set_random_seed(job.seed)
     per_rollout = reward_batch(job, training.algorithm) == "rollout"
     rollout_steps = training.hyperparameters.get("n_steps", 2048) if per_rollout else None
-
-    log: deque[str] = deque(maxlen=LOG_LINES)
-    series: dict[str, dict[str, list]] = {}
-    state = {"timesteps": 0, "recorded": 0}
-
+    curves = Curves(events, job.timesteps, training.record_every)
     worker = RewardWorker(
         code=job.code,
         filename=job.filename,
-        fields=fields,
+        fields=[(f.name, f.shape) for f in spec.state],
         action_shape=spec.action_shape,
         n_envs=training.n_envs,
         limits=job.limits,
@@ -95,81 +196,18 @@ def train(job: LearnerJob, events: EventStream) -> None:
     events.emit(IsolationEvent(isolation=worker.isolation))
     try:
         worker.start()
-        # A task of several agents in one world (a traffic network) brings its own VecEnv: one sub-env per agent.
-        make_vec_env = getattr(task, "make_vec_env", None)
-        if make_vec_env is not None:
-            venv = make_vec_env(workdir / "episodes")
-            if venv.num_envs != training.n_envs:
-                raise RuntimeError(f"{job.task}: {venv.num_envs} agents but n_envs = {training.n_envs}")
-        else:
-            venv = DummyVecEnv([task.make_env for _ in range(training.n_envs)])
-        relay = RewardRelay(venv, worker, spec, rollout_steps)
+        relay = RewardRelay(_vec_env(task, job), worker, spec, rollout_steps)
         model, env = build_model(training, relay, job.seed, rollout_relay=relay if per_rollout else None)
-        thresholds = deque(round(total * (k + 1) / budget.checkpoints) for k in range(budget.checkpoints))
-        started = time.monotonic()
-
-        def checkpoint(timesteps: int) -> None:
-            path = checkpoint_dir / f"step_{timesteps:09d}.pt"
-            obs_rms = env.obs_rms if training.normalize_obs else None
-            torch.save(
-                {
-                    "policy": model.policy.state_dict(),
-                    "obs_mean": torch.as_tensor(obs_rms.mean if obs_rms else np.zeros(1)),
-                    "obs_var": torch.as_tensor(obs_rms.var if obs_rms else np.ones(1)),
-                    "normalize_obs": training.normalize_obs,
-                    "clip_obs": float(env.clip_obs),
-                    "epsilon": float(env.epsilon),
-                    "timesteps": timesteps,
-                },
-                path,
-            )
-            digest = hashlib.sha256(path.read_bytes()).hexdigest()
-            events.emit(CheckpointEvent(timesteps=timesteps, path=str(path), sha256=digest))
-
-        def episode(timesteps: int, record: str) -> None:
-            # The record is the task's own metric input (SUMO's trip records); the clean scorer reads it.
-            digest = hashlib.sha256(Path(record).read_bytes()).hexdigest()
-            events.emit(EpisodeEvent(timesteps=timesteps, path=record, sha256=digest))
-            checkpoint(timesteps)
-
-        class Recorder(BaseCallback):
-            def _on_step(self) -> bool:
-                record = self.locals["infos"][0].get(EPISODE_KEY)
-                if record is not None:
-                    episode(self.num_timesteps, record)
-                return True
-
-            def _on_rollout_start(self) -> None:
-                # Called after the previous rollout's update: the policy here is the one that update made.
-                if thresholds and self.num_timesteps >= thresholds[0]:
-                    while thresholds and self.num_timesteps >= thresholds[0]:
-                        thresholds.popleft()
-                    checkpoint(self.num_timesteps)
-
-            def _on_rollout_end(self) -> None:
-                # After the rollout buffer computed returns: with rewards per rollout, after they came.
-                t = self.num_timesteps
-                state["timesteps"] = t
-                if training.record_every and t - state["recorded"] < training.record_every:
-                    return
-                state["recorded"] = t
-                means = relay.take_means()
-                for key, value in means.items():
-                    curve = series.setdefault(key, {"timesteps": [], "values": []})
-                    curve["timesteps"].append(t)
-                    curve["values"].append(value)
-                fps = t / max(time.monotonic() - started, 1e-9)
-                terms = "  ".join(f"{k} {v:+.4f}" for k, v in means.items())
-                log.append(f"{t:>9} steps  {fps:6.0f} steps/s  {terms}")
-                events.emit(ProgressEvent(timesteps=t, total=total, means=means))
-
-        model.learn(total_timesteps=total, callback=Recorder(), progress_bar=False)
-        state["timesteps"] = model.num_timesteps
-        checkpoint(model.num_timesteps)
+        checkpoints = Checkpoints(events, model, env, training.normalize_obs, checkpoint_dir)
+        plan = CheckpointPlan.even(job.timesteps, spec.profile(job.profile).checkpoints)
+        curves.started = time.monotonic()
+        model.learn(total_timesteps=job.timesteps, callback=Recorder(plan, checkpoints, curves, relay))
+        curves.timesteps = model.num_timesteps
+        checkpoints.save(model.num_timesteps)
         events.emit(
             DoneEvent(
-                series=_curves(series),
-                log=list(log) + _tail(workdir / "reward.log"),
+                series=curves.series(),
+                log=list(curves.log) + _tail(workdir / "reward.log"),
                 timesteps=model.num_timesteps,
                 reward_seconds=relay.reward_seconds,
                 reward_batch="rollout" if per_rollout else "step",
@@ -181,17 +219,32 @@ def train(job: LearnerJob, events: EventStream) -> None:
                 kind=failure.kind,
                 message=failure.message,
                 traceback=failure.traceback,
-                series=_curves(series),
-                log=list(log) + _tail(workdir / "reward.log"),
-                timesteps=state["timesteps"],
+                series=curves.series(),
+                log=list(curves.log) + _tail(workdir / "reward.log"),
+                timesteps=curves.timesteps,
             )
         )
     finally:
         worker.close()
 
 
-def _curves(series: dict[str, dict[str, list]]) -> dict[str, Series]:
-    return {name: Series(**curve) for name, curve in series.items()}
+def _vec_env(task, job: LearnerJob):
+    """The learner's vectorised env: the task's own (a traffic network: one sub-env per agent of one
+    world) or n_envs copies of its env."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    n_envs = task.spec.training.n_envs
+    make_vec_env = getattr(task, "make_vec_env", None)
+    if make_vec_env is None:
+        return DummyVecEnv([task.make_env for _ in range(n_envs)])
+    venv = make_vec_env(Path(job.workdir) / "episodes")
+    if venv.num_envs != n_envs:
+        raise RuntimeError(f"{job.task}: {venv.num_envs} agents but n_envs = {n_envs}")
+    return venv
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def _tail(path: Path, limit: int = 4096) -> list[str]:

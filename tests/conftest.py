@@ -20,10 +20,21 @@ SPARSE = (ROOT / "tasks" / "reacher" / "sparse_reward.py").read_text()
 TIGHT = oracle.SandboxLimits(call_seconds=3.0, load_seconds=10.0, memory_mb=768)
 
 
-def quick(code: str, file: str = "reward1.py", **kwargs) -> oracle.CandidateResult:
-    """One real evaluation of `code` on Reacher's quick profile."""
-    kwargs.setdefault("limits", TIGHT)
-    return oracle.evaluate("reacher", code, seed=0, profile="quick", file=file, **kwargs)
+def quick(code: str, file: str = "reward1.py", *, cache=None, progress=None, **job) -> oracle.CandidateResult:
+    """One real evaluation of `code` on Reacher's quick profile (`job`: more CandidateJob fields)."""
+    job.setdefault("limits", TIGHT)
+    candidate = oracle.CandidateJob(task_id="reacher", code=code, file=file, seed=0, profile="quick", **job)
+    return oracle.evaluate(candidate, cache=cache, progress=progress)
+
+
+def jobs_of(
+    task_id: str, candidates, seed: int = 0, profile: str = "quick", **job
+) -> list[oracle.CandidateJob]:
+    """A round's jobs: one per (file, code) of `candidates`, the rest alike."""
+    return [
+        oracle.CandidateJob(task_id=task_id, code=code, file=file, seed=seed, profile=profile, **job)
+        for file, code in candidates
+    ]
 
 
 @pytest.fixture(scope="session")

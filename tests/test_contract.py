@@ -21,7 +21,7 @@ from arbo_mcp.server.guard import GuardError
 from arbo_mcp.workspace import reward_contract
 from arbo_mcp.workspace.reward_contract import ContractViolation, check_output, check_source
 from oracle import code_sha
-from tests.conftest import ROOT
+from tests.conftest import ROOT, jobs_of
 
 
 def _worker():
@@ -144,7 +144,8 @@ async def test_write_candidate_gives_every_file_the_same_verdict_over_a_real_mcp
 @pytest.mark.parametrize(("source", "words"), INVALID)
 def test_the_oracle_refuses_a_broken_file_as_contract_without_training(source, words):
     started = time.monotonic()
-    result = oracle.evaluate("reacher", source, profile="quick", file="iteration_001/reward1.py")
+    [job] = jobs_of("reacher", [("iteration_001/reward1.py", source)])
+    result = oracle.evaluate(job)
     assert result.score is None
     assert result.error.kind == "contract"
     assert words in result.error.message
@@ -154,7 +155,8 @@ def test_the_oracle_refuses_a_broken_file_as_contract_without_training(source, w
 
 @pytest.mark.parametrize(("source", "line"), SYNTAX)
 def test_the_oracle_names_a_syntax_error_with_its_file_and_line(source, line):
-    result = oracle.evaluate("reacher", source, profile="quick", file="iteration_002/reward3.py")
+    [job] = jobs_of("reacher", [("iteration_002/reward3.py", source)])
+    result = oracle.evaluate(job)
     assert result.error.kind == "syntax"
     assert f"(iteration_002/reward3.py, line {line})" in result.error.message
 

@@ -20,7 +20,7 @@ from oracle.executors.worker import clean_scratch, cpu_slot, private_dir, scratc
 from oracle.recording import RecordingSpec
 from oracle.results import CandidateResult
 from oracle.sandbox import SandboxLimits
-from tests.conftest import ROOT
+from tests.conftest import ROOT, jobs_of
 
 PACKAGES = ("arbo_mcp", "oracle", "tasks", "clients")
 
@@ -249,13 +249,13 @@ def test_the_cache_is_read_on_the_host_before_anything_is_dispatched(tmp_path: P
 
     reference = (ROOT / "tasks" / "reacher" / "reference_reward.py").read_text()
     cache = oracle.ResultCache(tmp_path / "cache")
-    [first] = oracle.evaluate_batch("reacher", [("r1.py", reference)], profile="quick", cache=cache)
+    [first] = oracle.evaluate_batch(jobs_of("reacher", [("r1.py", reference)]), cache=cache)
     assert first.ok
     assert first.executor == "local"
     # No cluster answers at this address: the second batch must not need one.
     nowhere = RayExecutor("127.0.0.1:9", reconnect_timeout=0)
     [again] = oracle.evaluate_batch(
-        "reacher", [("iteration_002/r1.py", reference)], profile="quick", cache=cache, executor=nowhere
+        jobs_of("reacher", [("iteration_002/r1.py", reference)]), cache=cache, executor=nowhere
     )
     assert again.duplicate
     assert again.file == "iteration_002/r1.py"

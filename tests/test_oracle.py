@@ -7,7 +7,7 @@ import threading
 import pytest
 
 import oracle
-from tests.conftest import REFERENCE, SPARSE, quick
+from tests.conftest import REFERENCE, SPARSE, jobs_of, quick
 
 pytestmark = pytest.mark.mujoco
 
@@ -39,7 +39,9 @@ def test_the_same_code_and_seed_give_the_same_result(reference_result):
 
 
 def test_another_seed_trains_another_policy(reference_result):
-    other = oracle.evaluate("reacher", REFERENCE, seed=1, profile="quick")
+    other = oracle.evaluate(
+        oracle.CandidateJob(task_id="reacher", code=REFERENCE, file="reward.py", seed=1, profile="quick")
+    )
     assert other.series["rew_distance"] != reference_result.series["rew_distance"]
 
 
@@ -84,7 +86,7 @@ def test_a_batch_trains_its_candidates_concurrently_and_dedupes_within_itself():
     candidates = [("r1.py", REFERENCE), ("r2.py", SPARSE), ("r3.py", "# a copy\n" + REFERENCE)]
     # 12 rollouts each rather than quick's 4, so a slow process start cannot hide the overlap.
     results = oracle.evaluate_batch(
-        "reacher", candidates, seed=0, profile="quick", workers=2, progress=progress, timesteps=6144
+        jobs_of("reacher", candidates, timesteps=6144), progress=progress, executor=oracle.LocalExecutor(2)
     )
     assert [r.file for r in results] == ["r1.py", "r2.py", "r3.py"]
     assert all(r.error is None for r in results)
@@ -100,6 +102,8 @@ def test_a_batch_trains_its_candidates_concurrently_and_dedupes_within_itself():
 
 def test_a_bad_invocation_raises_before_anything_trains():
     with pytest.raises(KeyError, match="no profile 'huge'"):
-        oracle.evaluate("reacher", REFERENCE, profile="huge")
+        oracle.evaluate(
+            oracle.CandidateJob(task_id="reacher", code=REFERENCE, file="r.py", seed=0, profile="huge")
+        )
     with pytest.raises(KeyError, match="unknown task"):
-        oracle.evaluate_batch("no-such-task", [("r.py", REFERENCE)])
+        oracle.evaluate_batch(jobs_of("no-such-task", [("r.py", REFERENCE)]))

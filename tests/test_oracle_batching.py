@@ -9,8 +9,8 @@ import pytest
 
 import oracle
 import tasks
-from oracle.evaluation import run_learner
 from oracle.messages import CheckpointEvent, DoneEvent, LearnerJob
+from oracle.training import run_learner
 from tests.conftest import REFERENCE, TIGHT, quick
 
 ROLLOUT = 512

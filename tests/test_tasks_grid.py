@@ -16,6 +16,7 @@ from tasks.grid_case14 import env as doc
 from tasks.grid_case14 import score_record
 from tasks.spec import HELD_OUT_SEED_BASE
 from tasks.state import STATE_KEY, unpack
+from tests.conftest import jobs_of
 
 pytestmark = pytest.mark.grid
 
@@ -284,7 +285,8 @@ def test_our_score_matches_grid2ops_scorer_where_its_losses_bug_does_not_reach(t
 
 @pytest.fixture(scope="module")
 def reference_alone():
-    return oracle.evaluate(TASK, REFERENCE, seed=0, profile="quick", file="reference_reward.py")
+    [job] = jobs_of(TASK, [("reference_reward.py", REFERENCE)])
+    return oracle.evaluate(job)
 
 
 @pytest.mark.e2e
@@ -308,11 +310,8 @@ def test_two_grid_candidates_train_in_parallel_and_the_reference_gets_what_it_ge
     """Each candidate has its own learner process (and Grid2Op env); training two at once changes
     neither: the reference comes back with exactly its score alone, the other reward with its own terms."""
     together = oracle.evaluate_batch(
-        TASK,
-        [("reference_reward.py", REFERENCE), ("cost_reward.py", COST_REWARD)],
-        seed=0,
-        profile="quick",
-        workers=2,
+        jobs_of(TASK, [("reference_reward.py", REFERENCE), ("cost_reward.py", COST_REWARD)]),
+        executor=oracle.LocalExecutor(2),
     )
     assert all(r.ok for r in together), [r.error for r in together]
     reference, cost = together

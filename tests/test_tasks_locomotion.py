@@ -16,7 +16,7 @@ from tasks.ant import env as ant
 from tasks.ant import terrain
 from tasks.state import STATE_KEY, unpack
 from tasks.walker_track import env as walker
-from tests.conftest import ROOT
+from tests.conftest import ROOT, jobs_of
 
 pytestmark = pytest.mark.mujoco
 
@@ -34,7 +34,8 @@ def test_each_locomotion_task_passes_check_task(task_id):
 @pytest.mark.parametrize("task_id", LOCOMOTION)
 def test_each_locomotion_task_trains_and_scores_its_reference_reward_on_the_quick_profile(task_id):
     task = tasks.make(task_id)
-    result = oracle.evaluate(task_id, tasks.reference_reward_file(task).read_text(), seed=0, profile="quick")
+    [job] = jobs_of(task_id, [("reward.py", tasks.reference_reward_file(task).read_text())])
+    result = oracle.evaluate(job)
     assert result.error is None, result.error
     low, high = task.spec.metric.range
     assert low <= result.score <= high

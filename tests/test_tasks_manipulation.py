@@ -14,7 +14,7 @@ import pytest
 import oracle
 import tasks
 from tasks.state import STATE_KEY, unpack
-from tests.conftest import ROOT
+from tests.conftest import ROOT, jobs_of
 
 pytestmark = pytest.mark.mujoco
 
@@ -52,7 +52,8 @@ def test_each_manipulation_task_passes_check_task(task_id):
 def test_each_manipulation_task_trains_and_scores_on_its_quick_profile(task_id):
     task = tasks.make(task_id)
     code = tasks.reference_reward_file(task).read_text()
-    result = oracle.evaluate(task_id, code, seed=0, profile="quick", file="reference_reward.py")
+    [job] = jobs_of(task_id, [("reference_reward.py", code)])
+    result = oracle.evaluate(job)
     assert result.error is None, result.error
     assert 0.0 <= result.score <= 1.0
     assert len(result.series["success_rate"].values) == task.spec.profile("quick").checkpoints

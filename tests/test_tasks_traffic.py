@@ -15,6 +15,7 @@ import tasks
 from tasks.traffic import env as traffic_env
 from tasks.traffic.networks import TINY, generate_tiny, sumo_home
 from tasks.traffic.simulation import fixed_time_tripinfo
+from tests.conftest import jobs_of
 
 pytestmark = pytest.mark.sumo
 
@@ -108,7 +109,8 @@ def test_on_a_generated_network_the_metric_charges_vehicles_that_never_entered_a
 
 @pytest.fixture(scope="module")
 def reference_alone():
-    return oracle.evaluate("traffic-tiny", REFERENCE, seed=0, profile="quick", file="reference_reward.py")
+    [job] = jobs_of("traffic-tiny", [("reference_reward.py", REFERENCE)])
+    return oracle.evaluate(job)
 
 
 def test_the_tiny_task_trains_through_the_oracle_and_scores_its_best_training_episode(reference_alone):
@@ -128,11 +130,8 @@ def test_two_sumo_candidates_train_in_parallel_without_interfering(reference_alo
     """libsumo holds one simulation per process: each candidate gets its own learner process, so training
     two at once gives the reference exactly the result it gets alone."""
     together = oracle.evaluate_batch(
-        "traffic-tiny",
-        [("reference_reward.py", REFERENCE), ("queue_reward.py", QUEUE_REWARD)],
-        seed=0,
-        profile="quick",
-        workers=2,
+        jobs_of("traffic-tiny", [("reference_reward.py", REFERENCE), ("queue_reward.py", QUEUE_REWARD)]),
+        executor=oracle.LocalExecutor(2),
     )
     assert all(r.ok for r in together), [r.error for r in together]
     reference, queue = together
@@ -176,7 +175,8 @@ def test_a_second_simulation_in_one_process_is_refused_not_silently_swapped():
 @pytest.mark.slow
 @pytest.mark.parametrize("task_id", RESCO_NETWORKS)
 def test_every_resco_network_trains_one_quick_episode_through_the_oracle(task_id):
-    result = oracle.evaluate(task_id, REFERENCE, seed=0, profile="quick")
+    [job] = jobs_of(task_id, [("reward.py", REFERENCE)])
+    result = oracle.evaluate(job)
     assert result.ok, result.error
     assert len(result.series["negative_delay"].values) == 1
     assert -3600 < result.score < 0

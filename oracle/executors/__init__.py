@@ -7,10 +7,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Literal, Protocol
 
-from oracle.evaluation import Progress
-from oracle.executors.jobs import CandidateJob, CandidateOutcome
+from oracle.executors.batch import evaluate_batch
+from oracle.executors.jobs import CandidateOutcome
 from oracle.executors.local import LocalExecutor
 from oracle.executors.ray_host import ClusterSize, RayExecutor, cluster_address, cluster_size
+from oracle.job import CandidateJob, Progress
 from oracle.results import CandidateResult
 
 ExecutorKind = Literal["local", "ray"]
@@ -56,5 +57,6 @@ __all__ = [
     "RayExecutor",
     "cluster_address",
     "cluster_size",
+    "evaluate_batch",
     "make_executor",
 ]

@@ -1,8 +1,8 @@
 """What travels between the host and wherever a candidate trains: all plain data, each a model.
 
-A `CandidateJob` goes out; a `CandidateOutcome` (the result, the Rerun segments, the policy if asked)
-comes back by value. The Ray executor's driver process and the host trade `DriverMessage`s, one JSON
-line each, so that the host never imports ray and survives the driver's death.
+A `CandidateJob` (oracle/job.py) goes out; a `CandidateOutcome` (the result, the Rerun segments, the
+policy if asked) comes back by value. The Ray executor's driver process and the host trade
+`DriverMessage`s, one JSON line each, so that the host never imports ray and survives the driver's death.
 """
 
 from __future__ import annotations
@@ -11,31 +11,10 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from oracle.recording import RecordingSpec
+from oracle.job import CandidateJob  # re-exported: what travels out
 from oracle.results import CandidateResult
-from oracle.sandbox import SandboxLimits
 
 _PLAIN = ConfigDict(frozen=True, extra="forbid", ser_json_bytes="base64", val_json_bytes="base64")
-
-
-class CandidateJob(BaseModel):
-    """One candidate's training and scoring, as `oracle.evaluate` takes it."""
-
-    model_config = _PLAIN
-
-    task_id: str = Field(description="Registered task id.")
-    code: str = Field(description="The candidate reward's source, as committed.")
-    file: str = Field(description="The candidate's name, e.g. iteration_001/reward1.py.")
-    seed: int = Field(description="Training seed fixed by the host.")
-    profile: str = Field(description="Budget profile of the task.")
-    timesteps: int | None = Field(None, description="Overrides the profile's training budget.")
-    limits: SandboxLimits = Field(default_factory=SandboxLimits, description="The reward worker's limits.")
-    recording: RecordingSpec | None = Field(
-        None, description="Where the host wants the candidate's Rerun segments (a path on the host)."
-    )
-    keep_policy: str | None = Field(
-        None, description="Host path to keep the best policy's weights at, or None to keep none."
-    )
 
 
 class Segment(BaseModel):

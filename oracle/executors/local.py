@@ -6,10 +6,9 @@ import os
 import queue
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 
-from oracle.evaluation import Progress, evaluate
-from oracle.executors.jobs import CandidateJob
+from oracle.evaluation import evaluate
+from oracle.job import CandidateJob, Progress
 from oracle.results import CandidateResult
 
 
@@ -33,19 +32,7 @@ class LocalExecutor:
         def run(job: CandidateJob) -> CandidateResult:
             cpu = cpus.get()
             try:
-                return evaluate(
-                    job.task_id,
-                    job.code,
-                    job.seed,
-                    job.profile,
-                    file=job.file,
-                    limits=job.limits,
-                    progress=progress,
-                    keep_policy=Path(job.keep_policy) if job.keep_policy else None,
-                    timesteps=job.timesteps,
-                    cpu=cpu,
-                    recording=job.recording,
-                )
+                return evaluate(job.model_copy(update={"cpu": cpu}), progress=progress)
             finally:
                 cpus.put(cpu)
 

@@ -30,9 +30,10 @@ from pathlib import Path
 
 from pydantic import TypeAdapter
 
+from oracle.children import child_env
 from oracle.errors import ExecutorUnavailable
-from oracle.evaluation import Progress, _child_env, profile_label
 from oracle.executors.jobs import CandidateJob, CandidateOutcome, DriverMessage, DriverRequest, Failed
+from oracle.job import Progress, profile_label
 from oracle.normalise import code_sha
 from oracle.recording import live_stream, read_chunks, write_atomic
 from oracle.results import CandidateError, CandidateResult
@@ -78,7 +79,7 @@ def cluster_size(address: str | None = None, timeout: float = SIZE_SECONDS) -> C
         stdin=subprocess.PIPE,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
-        env=_child_env(),
+        env=child_env(),
         text=True,
         start_new_session=True,
     )
@@ -166,7 +167,7 @@ class RayExecutor:
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=log,
-            env=_child_env(),
+            env=child_env(),
             text=True,
             start_new_session=True,  # a Ctrl-C reaches the host alone, which cancels in order
         )

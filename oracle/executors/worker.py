@@ -26,7 +26,8 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from oracle.evaluation import evaluate
-from oracle.executors.jobs import CandidateJob, CandidateOutcome, Segment
+from oracle.executors.jobs import CandidateOutcome, Segment
+from oracle.job import CandidateJob
 
 SCRATCH_ENV = "ARBO_SCRATCH"
 
@@ -140,20 +141,10 @@ def run_job(
             else None
         )
         policy = scratch / "policy.pt" if job.keep_policy else None
+        # The same job with this machine's paths: its CPU, its segment dir, its policy file.
+        here = {"cpu": cpu, "recording": recording, "keep_policy": str(policy) if policy else None}
         with _tempdir(tmp):
-            result = evaluate(
-                job.task_id,
-                job.code,
-                job.seed,
-                job.profile,
-                file=job.file,
-                limits=job.limits,
-                progress=progress,
-                keep_policy=policy,
-                timesteps=job.timesteps,
-                cpu=cpu,
-                recording=recording,
-            )
+            result = evaluate(job.model_copy(update=here), progress=progress)
         return CandidateOutcome(
             result=result.model_copy(update={"executor": executor}),
             segments=[Segment(name=p.name, data=p.read_bytes()) for p in sorted(segments.glob("*.rrd"))],
