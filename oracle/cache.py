@@ -77,8 +77,11 @@ class ResultCache:
         return result
 
     def put(self, result: CandidateResult) -> bool:
-        """Store `result` unless its failure may not repeat (timeouts, kills, oracle faults)."""
-        if result.duplicate or (result.error is not None and result.error.kind not in CACHEABLE_FAILURES):
+        """Store `result` unless its failure may not repeat (timeouts, kills, oracle faults) or a stopping
+        rule ended it (where depends on the other candidates, not on the code alone)."""
+        if result.duplicate or result.stopped_at is not None:
+            return False
+        if result.error is not None and result.error.kind not in CACHEABLE_FAILURES:
             return False
         self.root.mkdir(parents=True, exist_ok=True)
         path = self._path(result.task, result.profile, result.seed, result.code_sha)

@@ -17,18 +17,21 @@ import traceback
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 import torch
 from pydantic import BaseModel
 from stable_baselines3.common.callbacks import BaseCallback
 
+from oracle.children import pin_tree
 from oracle.errors import CandidateFailure
 from oracle.messages import (
     CheckpointEvent,
     DoneEvent,
     EpisodeEvent,
     FailedEvent,
+    GateAnswer,
     IsolationEvent,
     LearnerJob,
     ProgressEvent,
@@ -77,14 +80,37 @@ class CheckpointPlan:
         return bisect.bisect_right(self.thresholds, timesteps)
 
 
+class Stopped(Exception):
+    """The oracle answered stop at a scoring point: training ends here, as a normal outcome."""
+
+
+class Answers:
+    """A gated learner's side of the gate: at a scoring point, one GateAnswer line from the oracle."""
+
+    def __init__(self, lines: TextIO):
+        self.lines = lines
+
+    def wait(self) -> None:
+        """Block until the oracle answers; raise Stopped on stop (or if the oracle is gone)."""
+        line = self.lines.readline()
+        if not line:
+            raise Stopped
+        answer = GateAnswer.model_validate_json(line)
+        if answer.stop:
+            raise Stopped
+        if answer.cpu is not None:  # the executor gave this candidate another CPU after a barrier
+            pin_tree(os.getpid(), answer.cpu)
+
+
 class Checkpoints:
-    """Saves the policy with its observation statistics, hashes the file and reports it to the oracle."""
+    """Saves the policy with its observation statistics, hashes the file and reports it to the oracle;
+    at a scoring point of a gated job, waits for the oracle's answer."""
 
     def __init__(self, events: EventStream, model, env, normalize_obs: bool, folder: Path):
         self.events, self.model, self.env = events, model, env
         self.normalize_obs, self.folder = normalize_obs, folder
 
-    def save(self, timesteps: int) -> None:
+    def save(self, timesteps: int, awaits: bool = False) -> None:
         path = self.folder / f"step_{timesteps:09d}.pt"
         obs_rms = self.env.obs_rms if self.normalize_obs else None
         torch.save(
@@ -99,12 +125,14 @@ class Checkpoints:
             },
             path,
         )
-        self.events.emit(CheckpointEvent(timesteps=timesteps, path=str(path), sha256=_sha256(path)))
+        event = CheckpointEvent(timesteps=timesteps, path=str(path), sha256=_sha256(path), awaits=awaits)
+        self.events.emit(event)
 
-    def episode(self, timesteps: int, record: str) -> None:
+    def episode(self, timesteps: int, record: str, awaits: bool = False) -> None:
         """A training episode ended: its record (the task's own metric input, SUMO's trip records, which
         the clean scorer reads) and the policy at its end."""
-        self.events.emit(EpisodeEvent(timesteps=timesteps, path=record, sha256=_sha256(Path(record))))
+        digest = _sha256(Path(record))
+        self.events.emit(EpisodeEvent(timesteps=timesteps, path=record, sha256=digest, awaits=awaits))
         self.save(timesteps)
 
 
@@ -140,18 +168,33 @@ class Curves:
 
 
 class Recorder(BaseCallback):
-    """The learner's one SB3 callback: checkpoints by the plan, episode records as they end, curves."""
+    """The learner's one SB3 callback: checkpoints by the plan, episode records as they end, curves.
 
-    def __init__(self, plan: CheckpointPlan, checkpoints: Checkpoints, curves: Curves, relay: RewardRelay):
+    The scoring points are the plan's checkpoints, or the episode records for a task scored on its
+    training episodes; at each but the last, a gated job waits for the oracle's answer (`answers`)."""
+
+    def __init__(
+        self,
+        plan: CheckpointPlan,
+        checkpoints: Checkpoints,
+        curves: Curves,
+        relay: RewardRelay,
+        answers: Answers | None = None,
+        on_records: bool = False,
+    ):
         super().__init__()
         self.plan, self.checkpoints, self.curves, self.relay = plan, checkpoints, curves, relay
+        self.answers, self.on_records = answers, on_records
         self.saved = 0
         """Thresholds already served by a checkpoint."""
 
     def _on_step(self) -> bool:
         record = self.locals["infos"][0].get(EPISODE_KEY)
         if record is not None:
-            self.checkpoints.episode(self.num_timesteps, record)
+            awaits = self._awaits(self.on_records)
+            self.checkpoints.episode(self.num_timesteps, record, awaits)
+            if awaits:
+                self.answers.wait()
         return True
 
     def _on_rollout_start(self) -> None:
@@ -159,26 +202,33 @@ class Recorder(BaseCallback):
         passed = self.plan.passed(self.num_timesteps)
         if passed > self.saved:
             self.saved = passed
-            self.checkpoints.save(self.num_timesteps)
+            awaits = self._awaits(not self.on_records)
+            self.checkpoints.save(self.num_timesteps, awaits)
+            if awaits:
+                self.answers.wait()
 
     def _on_rollout_end(self) -> None:
         # After the rollout buffer computed returns: with rewards per rollout, after they came.
         self.curves.rollout_end(self.num_timesteps, self.relay.take_means)
 
+    def _awaits(self, scoring_point: bool) -> bool:
+        # Nothing is decided at the end of training: the last point is not waited at.
+        return scoring_point and self.answers is not None and self.num_timesteps < self.plan.thresholds[-1]
 
-def train(job: LearnerJob, events: EventStream) -> None:
+
+def train(job: LearnerJob, events: EventStream, stdin: TextIO) -> DoneEvent | FailedEvent:
+    """Train the job, reporting as it goes; how it ended, once the reward worker is gone."""
     from stable_baselines3.common.utils import set_random_seed
 
     import tasks
-    from oracle.algorithms import build_model, pin
+    from oracle.algorithms import pin
 
     pin(job.cpu)
     task = tasks.make(job.task)
     spec = task.spec
     training = spec.training
     workdir = Path(job.workdir)
-    checkpoint_dir = workdir / "checkpoints"
-    checkpoint_dir.mkdir(mode=0o700, exist_ok=True)
+    (workdir / "checkpoints").mkdir(mode=0o700, exist_ok=True)
     set_random_seed(job.seed)
     per_rollout = reward_batch(job, training.algorithm) == "rollout"
     rollout_steps = training.hyperparameters.get("n_steps", 2048) if per_rollout else None
@@ -197,35 +247,52 @@ def train(job: LearnerJob, events: EventStream) -> None:
     try:
         worker.start()
         relay = RewardRelay(_vec_env(task, job), worker, spec, rollout_steps)
-        model, env = build_model(training, relay, job.seed, rollout_relay=relay if per_rollout else None)
-        checkpoints = Checkpoints(events, model, env, training.normalize_obs, checkpoint_dir)
-        plan = CheckpointPlan.even(job.timesteps, spec.profile(job.profile).checkpoints)
-        curves.started = time.monotonic()
-        model.learn(total_timesteps=job.timesteps, callback=Recorder(plan, checkpoints, curves, relay))
-        curves.timesteps = model.num_timesteps
-        checkpoints.save(model.num_timesteps)
-        events.emit(
-            DoneEvent(
-                series=curves.series(),
-                log=list(curves.log) + _tail(workdir / "reward.log"),
-                timesteps=model.num_timesteps,
-                reward_seconds=relay.reward_seconds,
-                reward_batch="rollout" if per_rollout else "step",
-            )
-        )
+        outcome = _learn(task, job, events, relay, curves, Answers(stdin) if job.gated else None)
     except CandidateFailure as failure:
-        events.emit(
-            FailedEvent(
-                kind=failure.kind,
-                message=failure.message,
-                traceback=failure.traceback,
-                series=curves.series(),
-                log=list(curves.log) + _tail(workdir / "reward.log"),
-                timesteps=curves.timesteps,
-            )
+        outcome = FailedEvent(
+            kind=failure.kind,
+            message=failure.message,
+            traceback=failure.traceback,
+            series=curves.series(),
+            log=list(curves.log) + _tail(workdir / "reward.log"),
+            timesteps=curves.timesteps,
         )
     finally:
         worker.close()
+    return outcome.model_copy(update={"worker_cpu_seconds": worker.unreaped_cpu_seconds})
+
+
+def _learn(
+    task, job: LearnerJob, events: EventStream, relay: RewardRelay, curves: Curves, answers
+) -> DoneEvent:
+    """The SB3 run itself: to the end of the budget, or to the scoring point the oracle stops it at."""
+    from oracle.algorithms import build_model
+
+    spec = task.spec
+    training = spec.training
+    per_rollout = relay.rollout_steps is not None
+    model, env = build_model(training, relay, job.seed, rollout_relay=relay if per_rollout else None)
+    checkpoints = Checkpoints(events, model, env, training.normalize_obs, Path(job.workdir) / "checkpoints")
+    plan = CheckpointPlan.even(job.timesteps, spec.profile(job.profile).checkpoints)
+    on_records = spec.metric.scored_on == "training_episodes"
+    recorder = Recorder(plan, checkpoints, curves, relay, answers, on_records)
+    curves.started = time.monotonic()
+    stopped = False
+    try:
+        model.learn(total_timesteps=job.timesteps, callback=recorder)
+    except Stopped:
+        stopped = True  # its last scoring point's artefacts are saved: nothing more to save
+    curves.timesteps = model.num_timesteps
+    if not stopped:
+        checkpoints.save(model.num_timesteps)
+    return DoneEvent(
+        series=curves.series(),
+        log=list(curves.log) + _tail(Path(job.workdir) / "reward.log"),
+        timesteps=model.num_timesteps,
+        reward_seconds=relay.reward_seconds,
+        reward_batch="rollout" if per_rollout else "step",
+        stopped=stopped,
+    )
 
 
 def _vec_env(task, job: LearnerJob):
@@ -266,7 +333,7 @@ def main() -> None:
     _libc.prctl(4, 0, 0, 0, 0)  # PR_SET_DUMPABLE = 4
     events = EventStream()
     try:
-        train(LearnerJob.model_validate_json(sys.stdin.read()), events)
+        events.emit(train(LearnerJob.model_validate_json(sys.stdin.readline()), events, sys.stdin))
     except Exception:
         events.emit(
             FailedEvent(kind="internal", message="the learner crashed", traceback=traceback.format_exc())

@@ -1,8 +1,16 @@
 """The messages between the oracle's processes, one model each, used on both sides of every pipe.
 
     evaluate() --LearnerJob--> learner --LearnerEvent lines--> evaluate()
+                               learner <--GateAnswer lines-- evaluate()     (a gated job only)
     learner --WorkerInit--> reward worker --WorkerFailure (when it fails)--> learner
-    evaluate() --ScorerJob--> scorer --ScorerEvent lines--> evaluate()
+    evaluate() --ScorerStart, then a ScoreRequest line per artefact--> scorer --ScorerEvent lines--> evaluate()
+
+The scorer starts beside the learner and scores each artefact as the learner reports it; the end of its
+stdin means training is over (it then records trajectories of the best checkpoint and says done). A
+gated learner (`LearnerJob.gated`, the `--prune` rules) waits at each scoring point but the last
+(`awaits` on the artefact's event) for one GateAnswer line: the oracle answers once the clean scorer
+has scored that point and the trusted gate has decided. Nothing the reward worker writes reaches any of
+these pipes: its output goes to its log file.
 
 Every model forbids unknown fields, so a field renamed on one side fails at the first message instead of
 reading as a default on the other. The reward worker is the one exception to "both sides": it imports
@@ -50,6 +58,11 @@ class LearnerJob(Message):
         description="None: the algorithm's own choice, once per rollout for PPO (rewards are first read "
         "when the rollout ends) and once per step for DQN (it stores and learns from them as it acts).",
     )
+    gated: bool = Field(
+        False,
+        description="Wait at each scoring point but the last for a GateAnswer line on stdin (a stopping "
+        "rule is on); False: train the whole budget and read nothing more.",
+    )
 
 
 class Artefact(Message):
@@ -76,12 +89,23 @@ class ProgressEvent(Message):
 
 class CheckpointEvent(Artefact):
     event: Literal["checkpoint"] = "checkpoint"
+    awaits: bool = Field(False, description="The learner waits for a GateAnswer before training on.")
 
 
 class EpisodeEvent(Artefact):
     """A training episode ended; its record is the metric's input (tasks scored on training episodes)."""
 
     event: Literal["episode"] = "episode"
+    awaits: bool = Field(False, description="The learner waits for a GateAnswer before training on.")
+
+
+class GateAnswer(Message):
+    """The oracle's answer at a scoring point of a gated learner: train on, or stop training now."""
+
+    stop: bool
+    cpu: int | None = Field(
+        None, description="Train on pinned to this CPU, with the reward worker (the executor moved it)."
+    )
 
 
 class DoneEvent(Message):
@@ -93,6 +117,10 @@ class DoneEvent(Message):
     reward_batch: RewardBatch = Field(
         description="How the rewards were asked for (the job's or the default)."
     )
+    stopped: bool = Field(False, description="Training ended early, at the gate's answer.")
+    worker_cpu_seconds: float = Field(
+        0.0, description="CPU time of the reward worker's processes that the learner does not reap."
+    )
 
 
 class FailedEvent(Message):
@@ -103,6 +131,7 @@ class FailedEvent(Message):
     series: dict[str, Series] = Field(default_factory=dict)
     log: list[str] = Field(default_factory=list)
     timesteps: int = 0
+    worker_cpu_seconds: float = 0.0
 
 
 LearnerEvent = Annotated[
@@ -135,20 +164,28 @@ class WorkerFailure(Message):
     row: int | None = Field(None, description="The state of the batch it failed on, if any.")
 
 
-class ScorerJob(Message):
-    """What the clean scorer scores: checkpoints (or training-episode records) and where to record."""
+class ScorerStart(Message):
+    """The clean scorer's first line: what it scores with, and where to record."""
 
     task: str
     episodes: int = Field(ge=1, description="Held-out episodes per checkpoint.")
     cpu: int | None = None
     recording: RecordingSpec | None = None
-    checkpoints: list[Artefact] = Field(description="Every checkpoint (a task scored on records: drawn).")
-    records: list[Artefact] | None = Field(
-        None, description="Training-episode records to score instead of checkpoints, for such a task."
+    on_records: bool = Field(
+        False,
+        description="Score training-episode records (a task scored on them), not checkpoints; the last "
+        "checkpoint is still drawn.",
     )
     trajectories: TrajectoryRequest | None = Field(
         None, description="Training-distribution episodes to record with the best checkpoint, if any."
     )
+
+
+class ScoreRequest(Artefact):
+    """One artefact for the scorer, as the learner reported it: scored at once if it is what the task
+    is scored on (a checkpoint, or a record), kept for drawing otherwise."""
+
+    kind: Literal["checkpoint", "record"]
 
 
 class TrajectoryRequest(Message):

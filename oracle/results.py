@@ -82,7 +82,9 @@ class CandidateResult(BaseModel):
     seconds: float = Field(description="Wall time of this evaluation (0 work for a duplicate).")
     train_seconds: float = Field(0.0, description="Wall time of the learner process (start-up and training).")
     score_seconds: float = Field(
-        0.0, description="Wall time of the scorer process (every checkpoint's metric)."
+        0.0,
+        description="Wall time of scoring after training ended (the last checkpoint, the trajectories); "
+        "the checkpoints before it are scored beside training, as they are saved.",
     )
     reward_seconds: float = Field(
         0.0,
@@ -90,6 +92,26 @@ class CandidateResult(BaseModel):
         "worker's round trips, its own compute_reward calls included).",
     )
     timesteps: int = Field(0, description="Timesteps trained before the run ended or failed.")
+    trained: int = Field(
+        0,
+        description="What it cost in the task's budget unit: timesteps trained, or training episodes "
+        "finished for a task budgeted in episodes (traffic); 0 for a duplicate.",
+    )
+    cpu_seconds: float = Field(
+        0.0,
+        description="CPU time (user + system) of its processes: learner, reward worker and scorer; 0 for "
+        "a duplicate.",
+    )
+    score_cpu_seconds: float = Field(0.0, description="The scorer's part of cpu_seconds.")
+    stopped_at: int | None = Field(
+        None,
+        description="Where a stopping rule ended its training, in the budget unit (the scoring point "
+        "it reached last); None if it trained its whole budget.",
+    )
+    stop_rule: str | None = Field(None, description="The rule that stopped it (median or halving), or None.")
+    stop_reason: str | None = Field(
+        None, description="Its best score there, and the cut and margin it fell below; None if not stopped."
+    )
     best_checkpoint: int | None = Field(None, description="Timestep of the checkpoint that gave the score.")
     isolation: str = Field("", description="How the reward worker was sandboxed: namespaces or none.")
     duplicate: bool = Field(False, description="True when this code was scored before and not retrained.")

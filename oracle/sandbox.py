@@ -101,6 +101,22 @@ def _children_of(pid: int) -> list[int]:
     return children
 
 
+def _cpu_seconds_below(pid: int) -> float:
+    """User + system CPU of the live processes below `pid`, each with the children it reaped."""
+    ticks, frontier = 0, _children_of(pid)
+    while frontier:
+        below = []
+        for child in frontier:
+            try:
+                stat = Path(f"/proc/{child}/stat").read_text()
+            except OSError:
+                continue
+            ticks += sum(int(f) for f in stat[stat.rindex(")") + 2 :].split()[11:15])  # utime..cstime
+            below += _children_of(child)
+        frontier = below
+    return ticks / os.sysconf("SC_CLK_TCK")
+
+
 MAX_TERMS = 32
 """The most terms a reward may report (reward_worker.py enforces it)."""
 _ROW_REPLY_BYTES = (1 + MAX_TERMS) * 40
@@ -135,6 +151,8 @@ class RewardWorker:
         self._home: str | None = None
         self._known_children: set[int] = set()
         self._progress_map: mmap.mmap | None = None
+        self.unreaped_cpu_seconds = 0.0
+        """CPU time of the worker's processes that die unreaped by this process (read at `close`)."""
 
     # -- life cycle
 
@@ -213,6 +231,9 @@ class RewardWorker:
         """Kill the worker and everything it started; remove its temp dir."""
         proc, self._proc = self._proc, None
         if proc is not None:
+            if self.isolation == "namespaces":
+                # The interpreter below `unshare` dies with it, reaped by no one here: count it first.
+                self.unreaped_cpu_seconds = _cpu_seconds_below(proc.pid)
             with contextlib.suppress(OSError):
                 proc.stdin.close()
             with contextlib.suppress(ProcessLookupError):

@@ -1,9 +1,10 @@
 """The scorer process: the task's fixed metric on each checkpoint, in a process no candidate touched.
 
-Trusted and clean. Run as `python -m oracle.scorer` with a job (messages.ScorerJob, JSON) on stdin. It
-builds the policy network afresh, loads each checkpoint with `torch.load(weights_only=True)` after
-checking the hash the learner reported, and writes one event (messages.ScorerEvent) per checkpoint as a
-JSON line on stdout.
+Trusted and clean. Run as `python -m oracle.scorer` beside the learner: a messages.ScorerStart line on
+stdin, then one messages.ScoreRequest line per artefact as the learner reports it. It builds the policy
+network afresh, loads each checkpoint with `torch.load(weights_only=True)` after checking the hash the
+learner reported, and writes one event (messages.ScorerEvent) per scored artefact as a JSON line on
+stdout as soon as it is scored. The end of stdin is the end of training.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import io
 import os
 import sys
 import traceback
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +24,9 @@ from oracle.messages import (
     Artefact,
     ScoredEvent,
     ScorerDoneEvent,
+    ScoreRequest,
     ScorerFailedEvent,
-    ScorerJob,
+    ScorerStart,
     TrajectoriesEvent,
     TrajectoryRequest,
 )
@@ -59,19 +62,24 @@ def load_policy(task, checkpoint: dict[str, Any]):
     return act
 
 
-def score(job: ScorerJob, out) -> None:
+def score(start: ScorerStart, requests: Iterable[ScoreRequest], out) -> None:
+    """Score each request as it comes; when they end, record trajectories and the rollout of the best."""
     import tasks
     from oracle.algorithms import pin
 
-    pin(job.cpu)
-    task = tasks.make(job.task)
-    seeds = [task.spec.metric.seed_base + i for i in range(job.episodes)]
-    # Records of training episodes (a task scored on them) or checkpoints, each checked against its hash.
-    on_records = job.records is not None
+    pin(start.cpu)
+    task = tasks.make(start.task)
+    seeds = [task.spec.metric.seed_base + i for i in range(start.episodes)]
+    scored_kind = "record" if start.on_records else "checkpoint"
     values: dict[int, float] = {}
     policies: dict[int, Any] = {}
-    for entry in job.records if on_records else job.checkpoints:
-        if on_records:
+    last: ScoreRequest | None = None
+    for entry in requests:
+        if entry.kind == "checkpoint":
+            last = entry
+        if entry.kind != scored_kind:
+            continue  # a checkpoint of a task scored on records: only the last is drawn
+        if start.on_records:
             _checked(entry)
             value = float(task.episode_metric(Path(entry.path)))
         else:
@@ -79,27 +87,28 @@ def score(job: ScorerJob, out) -> None:
             value = task.evaluate_policy(policy, seeds)
         values[entry.timesteps] = value
         out.write(ScoredEvent(timesteps=entry.timesteps, value=value).model_dump_json() + "\n")
-    if job.trajectories is not None and policies:
-        _record_trajectories(task, job.trajectories, values, policies, out)
-    if job.recording and values:
-        from oracle.rollout import record_scoring
+    if start.trajectories is not None and policies:
+        _record_trajectories(task, start.trajectories, values, policies, out)
+    if start.recording and values:
+        _record(task, start, values, policies, last, seeds)
 
-        try:
-            if on_records:
-                # Training episodes cannot be replayed (they explored); show the trained policy instead.
-                final = job.checkpoints[-1]
-                policy = load_policy(task, _load(final))
-                about = f"The policy at the end of training ({final.timesteps:,} timesteps), greedy"
-            else:
-                # The same choice as the oracle's: the best value, the later checkpoint on a tie.
-                best = max(values, key=lambda t: (values[t], t))
-                policy = policies[best]
-                about = f"Checkpoint at {best:,} timesteps ({task.spec.metric.key} {values[best]:g})"
-            record_scoring(
-                task, job.recording, values, policy, f"{about}, held-out seed {seeds[0]}.", seeds[0]
-            )
-        except Exception:  # the recording is for watching; the score stands without it
-            traceback.print_exc()
+
+def _record(task, start: ScorerStart, values, policies, last: ScoreRequest | None, seeds) -> None:
+    from oracle.rollout import record_scoring
+
+    try:
+        if start.on_records:
+            # Training episodes cannot be replayed (they explored); show the trained policy instead.
+            policy = load_policy(task, _load(last))
+            about = f"The policy at the end of training ({last.timesteps:,} timesteps), greedy"
+        else:
+            # The same choice as the oracle's: the best value, the later checkpoint on a tie.
+            best = max(values, key=lambda t: (values[t], t))
+            policy = policies[best]
+            about = f"Checkpoint at {best:,} timesteps ({task.spec.metric.key} {values[best]:g})"
+        record_scoring(task, start.recording, values, policy, f"{about}, held-out seed {seeds[0]}.", seeds[0])
+    except Exception:  # the recording is for watching; the score stands without it
+        traceback.print_exc()
 
 
 def _record_trajectories(task, wanted: TrajectoryRequest, values, policies, out) -> None:
@@ -129,6 +138,11 @@ def _load(entry: Artefact) -> dict[str, Any]:
     return torch.load(io.BytesIO(_checked(entry)), weights_only=True)
 
 
+def _requests(lines: Iterable[str]) -> Iterator[ScoreRequest]:
+    for line in lines:
+        yield ScoreRequest.model_validate_json(line)
+
+
 def main() -> None:
     from oracle.sandbox import set_parent_death_signal
 
@@ -136,7 +150,8 @@ def main() -> None:
     out = os.fdopen(os.dup(1), "w", buffering=1)
     os.dup2(2, 1)
     try:
-        score(ScorerJob.model_validate_json(sys.stdin.read()), out)
+        start = ScorerStart.model_validate_json(sys.stdin.readline())
+        score(start, _requests(sys.stdin), out)
         out.write(ScorerDoneEvent().model_dump_json() + "\n")
     except Exception:
         out.write(ScorerFailedEvent(traceback=traceback.format_exc()).model_dump_json() + "\n")

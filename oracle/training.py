@@ -1,20 +1,22 @@
 """One candidate's training: the learner process run on a job, and what it left, as one frozen value.
 
-`train(task, job, workdir, progress)` starts `python -m oracle.learner`, follows its events
+`train(task, job, workdir, progress, on_artefact)` starts `python -m oracle.learner`, follows its events
 (oracle/messages.py) and returns a `Training`: the checkpoints and episode records it wrote for the
-scorer, its sandbox, its curves and log, and how it ended (`failure` is None when it trained to the end).
-A learner that dies before reporting, or writes an event the oracle cannot read, is a named failure.
+scorer, its sandbox, its curves and log, its cost, and how it ended (`failure` is None when it trained
+to the end or was stopped). Each checkpoint and episode record goes to `on_artefact` as it is reported;
+a gated learner waits at a scoring point for the answer `on_artefact` returns. A learner that dies
+before reporting, or writes an event the oracle cannot read, is a named failure.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from oracle.children import MalformedEvent, run_child, tail
+from oracle.children import Child, MalformedEvent, run_child, tail
 from oracle.job import CandidateJob, Progress
 from oracle.messages import (
     LEARNER_EVENT,
@@ -22,6 +24,7 @@ from oracle.messages import (
     DoneEvent,
     EpisodeEvent,
     FailedEvent,
+    GateAnswer,
     IsolationEvent,
     LearnerJob,
     ProgressEvent,
@@ -52,6 +55,15 @@ class Training:
     """Wall time the learner waited for the reward worker (0 for a failed run)."""
     failure: CandidateError | None = None
     """Why training did not end normally, or None."""
+    stopped: bool = False
+    """Training ended early at the gate's answer (a normal end, not a failure)."""
+    cpu_seconds: float = 0.0
+    """CPU time of the learner and its reward worker's processes."""
+
+
+OnArtefact = Callable[[CheckpointEvent | EpisodeEvent], GateAnswer | None]
+"""Hears of each checkpoint and episode record as the learner reports it; where the learner waits (the
+event `awaits`), its answer is sent to the learner (None: train on)."""
 
 
 def run_learner(job: LearnerJob, log_path: Path, on_event) -> int:
@@ -89,8 +101,25 @@ class _Follower:
             self.outcome = event
 
 
-def train(task, job: CandidateJob, workdir: Path, progress: Progress | None = None) -> Training:
-    """Train `job` on the task's fixed configuration in a learner process working in `workdir`."""
+def _follow(child: Child, follower: _Follower, on_artefact: OnArtefact | None) -> None:
+    for event in child:
+        follower(event)
+        if isinstance(event, CheckpointEvent | EpisodeEvent):
+            answer = on_artefact(event) if on_artefact is not None else None
+            if event.awaits:
+                child.send(answer or GateAnswer(stop=False))
+
+
+def train(
+    task,
+    job: CandidateJob,
+    workdir: Path,
+    progress: Progress | None = None,
+    on_artefact: OnArtefact | None = None,
+    gated: bool = False,
+) -> Training:
+    """Train `job` on the task's fixed configuration in a learner process working in `workdir`; a
+    `gated` learner waits at each scoring point but the last for `on_artefact`'s answer."""
     budget = task.spec.profile(job.profile)
     learner_job = LearnerJob(
         task=job.task_id,
@@ -102,15 +131,23 @@ def train(task, job: CandidateJob, workdir: Path, progress: Progress | None = No
         workdir=str(workdir),
         limits=job.limits,
         cpu=job.cpu,
+        gated=gated,
     )
     started = time.monotonic()
     follower = _Follower(job, progress)
     log_path = workdir / "learner.log"
+    child = Child("oracle.learner", learner_job, LEARNER_EVENT, log_path, keep_stdin=gated)
     try:
-        status = run_learner(learner_job, log_path, follower)
+        _follow(child, follower, on_artefact)
     except MalformedEvent as exc:
         message = "the learner wrote an event the oracle cannot read (oracle/messages.py)"
-        status, follower.outcome = 0, FailedEvent(kind="internal", message=message, traceback=str(exc))
+        child.kill()
+        follower.outcome = FailedEvent(kind="internal", message=message, traceback=str(exc))
+    except BaseException:
+        child.kill()
+        raise
+    finally:
+        status = child.reap()
     if follower.curves is not None:
         follower.curves.close()
     seconds = time.monotonic() - started
@@ -135,4 +172,6 @@ def train(task, job: CandidateJob, workdir: Path, progress: Progress | None = No
         seconds=seconds,
         reward_seconds=outcome.reward_seconds if isinstance(outcome, DoneEvent) else 0.0,
         failure=failure,
+        stopped=isinstance(outcome, DoneEvent) and outcome.stopped,
+        cpu_seconds=child.cpu_seconds + outcome.worker_cpu_seconds,
     )

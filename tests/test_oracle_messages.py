@@ -13,15 +13,16 @@ from oracle import messages
 from oracle.messages import (
     LEARNER_EVENT,
     SCORER_EVENT,
-    Artefact,
     CheckpointEvent,
     DoneEvent,
     FailedEvent,
+    GateAnswer,
     IsolationEvent,
     LearnerJob,
     ProgressEvent,
     ScoredEvent,
-    ScorerJob,
+    ScoreRequest,
+    ScorerStart,
     WorkerFailure,
     WorkerInit,
 )
@@ -63,6 +64,7 @@ LEARNER_EVENTS = [
     IsolationEvent(isolation="namespaces"),
     ProgressEvent(timesteps=512, total=2048, means={"gpt_reward": -0.5, "rew_distance": -0.4}),
     CheckpointEvent(timesteps=1024, path="/tmp/x/step_000001024.pt", sha256="ab" * 32),
+    CheckpointEvent(timesteps=1024, path="/tmp/x/step_000001024.pt", sha256="ab" * 32, awaits=True),
     DoneEvent(
         series={"gpt_reward": Series(timesteps=[512], values=[-0.5])},
         log=["a"],
@@ -70,6 +72,7 @@ LEARNER_EVENTS = [
         reward_seconds=0.1,
         reward_batch="rollout",
     ),
+    DoneEvent(series={}, log=[], timesteps=1024, reward_seconds=0.1, reward_batch="rollout", stopped=True),
     FailedEvent(kind="nan_reward", message="term 'x' was nan", timesteps=512),
 ]
 
@@ -108,9 +111,20 @@ def test_the_jobs_refuse_unknown_fields_and_read_back_as_themselves():
     assert LearnerJob.model_validate_json(job.model_dump_json()) == job
     with pytest.raises(ValidationError, match="time_steps"):
         LearnerJob.model_validate({**job.model_dump(), "time_steps": 10})
-    scorer = ScorerJob(task="reacher", episodes=10, checkpoints=[Artefact(timesteps=1, path="p", sha256="s")])
-    assert ScorerJob.model_validate_json(scorer.model_dump_json()).checkpoints[0].path == "p"
+    scorer = ScorerStart(task="reacher", episodes=10, on_records=True)
+    assert ScorerStart.model_validate_json(scorer.model_dump_json()) == scorer
+    request = ScoreRequest(kind="record", timesteps=1, path="p", sha256="s")
+    assert ScoreRequest.model_validate_json(request.model_dump_json()).path == "p"
+    with pytest.raises(ValidationError, match="kind"):
+        ScoreRequest.model_validate({**request.model_dump(), "kind": "policy"})
     assert SCORER_EVENT.validate_json(ScoredEvent(timesteps=1, value=0.5).model_dump_json()).value == 0.5
+
+
+def test_a_gate_answer_is_stop_or_go_on_and_nothing_else():
+    assert GateAnswer.model_validate_json('{"stop": true}') == GateAnswer(stop=True)
+    assert GateAnswer.model_validate_json('{"stop": false, "cpu": 1}').cpu == 1
+    with pytest.raises(ValidationError):
+        GateAnswer.model_validate_json('{"stop": false, "score": 1.0}')
 
 
 def test_the_worker_may_not_claim_a_failure_only_the_oracle_decides():

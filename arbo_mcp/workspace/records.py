@@ -138,13 +138,37 @@ class CandidateRecord(BaseModel):
     seed: int | None = Field(None, description="Training seed fixed by the host.")
     profile: str = Field("", description="Budget profile of the training run.")
     train_seconds: float = Field(0.0, description="Wall time of the learner process.")
-    score_seconds: float = Field(0.0, description="Wall time of the scorer process.")
+    score_seconds: float = Field(
+        0.0,
+        description="Wall time of scoring after training ended; the checkpoints before the last are scored "
+        "beside training, as they are saved.",
+    )
     reward_seconds: float = Field(
         0.0,
         description="Part of train_seconds spent waiting for the reward's values: its compute_reward calls "
         "in the sandbox, and their transfer.",
     )
     timesteps: int = Field(0, description="Timesteps trained before the run ended or failed.")
+    trained: int = Field(
+        0,
+        description="What it cost in the task's budget unit: timesteps trained, or training episodes for a "
+        "task budgeted in episodes; 0 for a duplicate.",
+    )
+    cpu_seconds: float = Field(
+        0.0, description="CPU time of its processes (learner, reward worker, scorer); 0 for a duplicate."
+    )
+    score_cpu_seconds: float = Field(0.0, description="The scorer's part of cpu_seconds.")
+    stopped_at: int | None = Field(
+        None,
+        description="Where a stopping rule (--prune) ended its training, in the budget unit; None if it "
+        "trained its whole budget. A stopped candidate's score is the best of the checkpoints it reached.",
+    )
+    stop_rule: str | None = Field(
+        None, description="The rule that stopped it: median or halving; None if none."
+    )
+    stop_reason: str | None = Field(
+        None, description="Its best score where it stopped, and the cut and margin it fell below."
+    )
     best_checkpoint: int | None = Field(None, description="Timestep of the checkpoint that gave the score.")
     isolation: str = Field("", description="How the reward worker was sandboxed: namespaces or none.")
     trajectories: Trajectories | None = Field(

@@ -11,6 +11,7 @@ from oracle.executors.batch import evaluate_batch
 from oracle.executors.jobs import CandidateOutcome
 from oracle.executors.local import LocalExecutor
 from oracle.executors.ray_host import ClusterSize, RayExecutor, cluster_address, cluster_size
+from oracle.gates import Gate
 from oracle.job import CandidateJob, Progress
 from oracle.results import CandidateResult
 
@@ -19,12 +20,13 @@ EXECUTOR_KINDS: tuple[ExecutorKind, ...] = ("local", "ray")
 
 
 class Executor(Protocol):
-    """Trains and scores jobs; the results come back in the jobs' order, each saying where it trained."""
+    """Trains and scores jobs; the results come back in the jobs' order, each saying where it trained.
+    With a `gate`, job i's scoring points are put to `gate` as candidate i (oracle/gates.py)."""
 
     name: str
 
     def run(
-        self, jobs: Sequence[CandidateJob], progress: Progress | None = None
+        self, jobs: Sequence[CandidateJob], progress: Progress | None = None, gate: Gate | None = None
     ) -> list[CandidateResult]: ...
 
 

@@ -8,7 +8,9 @@ from typing import TYPE_CHECKING
 
 import tasks
 from oracle.cache import ResultCache
+from oracle.evaluation import duplicate_of
 from oracle.executors.local import LocalExecutor
+from oracle.gates import Pruning
 from oracle.job import CandidateJob, Progress, profile_label
 from oracle.normalise import code_sha
 from oracle.results import CandidateResult
@@ -23,13 +25,16 @@ def evaluate_batch(
     cache: ResultCache | None = None,
     progress: Progress | None = None,
     executor: Executor | None = None,
+    pruning: Pruning | None = None,
 ) -> list[CandidateResult]:
     """Evaluate a round's candidates concurrently, one training per candidate; results in `jobs`' order.
 
     Jobs with the same task, budget, seed and normalised code train once: the later ones come back as
     duplicates, and so does code the cache already holds. The cache is read before anything is
     dispatched and written after, here on the host, whatever the executor: `executor` (default:
-    `LocalExecutor()`, a pool on this machine with a CPU per candidate) only trains.
+    `LocalExecutor()`, a pool on this machine with a CPU per candidate) only trains. `pruning` (a
+    stopping rule and its evidence, oracle/gates.py) gates the dispatched jobs; None trains every one
+    its whole budget.
     """
     keys = [_key(job) for job in jobs]  # a bad invocation (task, profile) fails before anything trains
     first: dict[tuple[str, str, int, str], int] = {}
@@ -44,12 +49,12 @@ def evaluate_batch(
         if cached is None:
             misses.append(index)
         else:
-            done[index] = cached.model_copy(
-                update={"file": job.file, "duplicate": True, "seconds": time.monotonic() - started}
-            )
+            done[index] = duplicate_of(cached, job.file, time.monotonic() - started)
     if misses:
         executor = executor or LocalExecutor()
-        for index, result in zip(misses, executor.run([jobs[i] for i in misses], progress), strict=True):
+        gate = pruning.gate(len(misses)) if pruning is not None else None
+        dispatched = executor.run([jobs[i] for i in misses], progress, gate)
+        for index, result in zip(misses, dispatched, strict=True):
             if cache is not None:
                 cache.put(result)
             done[index] = result
@@ -59,9 +64,7 @@ def evaluate_batch(
         if original == index:
             results.append(done[index])
         else:
-            results.append(
-                done[original].model_copy(update={"file": job.file, "duplicate": True, "seconds": 0.0})
-            )
+            results.append(duplicate_of(done[original], job.file, 0.0))
     return results
 
 

@@ -33,6 +33,7 @@ from pydantic import TypeAdapter
 from oracle.children import child_env
 from oracle.errors import ExecutorUnavailable
 from oracle.executors.jobs import CandidateJob, CandidateOutcome, DriverMessage, DriverRequest, Failed
+from oracle.gates import Gate
 from oracle.job import Progress, profile_label
 from oracle.normalise import code_sha
 from oracle.recording import live_stream, read_chunks, write_atomic
@@ -133,7 +134,13 @@ class RayExecutor:
         self.reconnect_timeout = reconnect_timeout
         self.retry_every = retry_every
 
-    def run(self, jobs: Sequence[CandidateJob], progress: Progress | None = None) -> list[CandidateResult]:
+    def run(
+        self, jobs: Sequence[CandidateJob], progress: Progress | None = None, gate: Gate | None = None
+    ) -> list[CandidateResult]:
+        if gate is not None:
+            raise ValueError(
+                "stopping rules do not reach the Ray executor's candidates yet: use --executor local"
+            )
         pending = dict(enumerate(jobs))
         results: dict[int, CandidateResult] = {}
         lost_since: float | None = None
