@@ -33,7 +33,7 @@ ARBO_RUN = (
 REFERENCE = ROOT / "tasks" / "reacher" / "reference_reward.py"
 GIT_AGENT = f"command:{sys.executable} {ROOT / 'tests' / 'host_agent.py'} {REFERENCE}"
 SEARCH = ["--task", "reacher", "--profile", "quick", "--budget", "3", "--n-max", "2", "--max-attempts", "3"]
-_TIMINGS = {"seconds", "train_seconds", "score_seconds", "reward_seconds"}
+_TIMINGS = {"seconds", "train_seconds", "score_seconds", "reward_seconds", "cpu_seconds", "score_cpu_seconds"}
 
 
 def arbo_run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:

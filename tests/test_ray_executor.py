@@ -29,6 +29,7 @@ pytestmark = [
 AGENT = ROOT / "tests" / "files_agent.py"
 REFERENCE = (ROOT / "tasks" / "reacher" / "reference_reward.py").read_text()
 VARIANT = REFERENCE.replace("-1.0 * float(", "-0.75 * float(")
+SPARSE = (ROOT / "tasks" / "reacher" / "sparse_reward.py").read_text()
 HOSTILE = {
     "reward1.py": VARIANT,
     "reward2.py": textwrap.dedent("""
@@ -351,3 +352,45 @@ def test_the_host_outlives_the_head_and_finishes_the_round_when_the_cluster_is_b
         name: local[name] for name in plan[1]
     }
     assert not list(cluster.scratch.glob("job-*"))
+
+
+def test_halving_stops_a_remote_candidate_at_a_rung_with_more_candidates_than_the_clusters_cpus(
+    cluster, tmp_path
+):
+    # Three candidates, two CPUs: the first two to reach the rung wait there, lending their CPUs to the
+    # third; then the host's gate decides for all three. Seed 1: the reference and its variant score
+    # 0.2 at the first checkpoint, the sparse reward 0.0 (tests/test_oracle_stopping.py, locally).
+    script = tmp_path / "halving.py"
+    script.write_text(
+        textwrap.dedent(f"""
+        import json
+        import oracle
+        from oracle.executors import RayExecutor
+        from oracle.gates import Pruning
+        from oracle.stopping import StopRules
+        rewards = {{"reward1.py": {REFERENCE!r}, "reward2.py": {VARIANT!r}, "reward3.py": {SPARSE!r}}}
+        jobs = [oracle.CandidateJob(task_id="reacher", code=c, file=f, seed=1, profile="quick")
+                for f, c in rewards.items()]
+        plain = Pruning("halving", rules=StopRules(kappa=0.0, min_history=0))
+        results = oracle.evaluate_batch(jobs, executor=RayExecutor(), pruning=plain)
+        print(json.dumps([json.loads(r.model_dump_json()) for r in results]))
+        """)
+    )
+    done = subprocess.run(
+        cluster.enter(sys.executable, str(script)),
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=cluster.env(RAY_ADDRESS=ray_cluster.ADDRESS),
+        cwd=ROOT,
+    )
+    assert done.returncode == 0, done.stderr[-4000:]
+    reference, variant, sparse = json.loads(done.stdout.splitlines()[-1])
+    assert all(r["executor"].startswith("ray:") for r in (reference, variant, sparse))
+    assert (sparse["stopped_at"], sparse["stop_rule"], sparse["trained"]) == (1024, "halving", 1024)
+    assert sparse["series"]["success_rate"]["values"] == [0.0]
+    assert "halving cut 0.2" in sparse["stop_reason"]
+    for kept in (reference, variant):
+        assert kept["stopped_at"] is None
+        assert kept["series"]["success_rate"]["timesteps"] == [1024, 2048]
+        assert kept["series"]["success_rate"]["values"][0] == 0.2

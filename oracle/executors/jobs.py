@@ -3,6 +3,14 @@
 A `CandidateJob` (oracle/job.py) goes out; a `CandidateOutcome` (the result, the Rerun segments, the
 policy if asked) comes back by value. The Ray executor's driver process and the host trade
 `DriverMessage`s, one JSON line each, so that the host never imports ray and survives the driver's death.
+
+With a stopping rule, a job's scoring points travel like its progress and the answers come back:
+
+    worker --post Scored--> board actor --drain--> driver --Scored line--> host gate
+    worker <--answer (blocks)-- board actor <--decide-- driver <--Answer line (stdin)-- host gate
+
+The scores are the worker's clean scorer's; the reward worker, sandboxed without a network where the
+oracle has namespaces, cannot reach the cluster to post one.
 """
 
 from __future__ import annotations
@@ -77,6 +85,19 @@ class Progressed(BaseModel):
     total: int
 
 
+class Scored(BaseModel):
+    """A gated job's scoring point, scored by the clean scorer on its worker; the job waits there until
+    the host's gate answers (an `Answer` line on the driver's stdin)."""
+
+    model_config = _PLAIN
+    kind: Literal["scored"] = "scored"
+    index: int
+    point: int = Field(description="k, the point's place among the job's scoring points, from 0.")
+    points: int = Field(description="P, the job's scoring points.")
+    units: int = Field(description="What it had trained there, in the task's budget unit.")
+    curve: list[float] = Field(description="The metric at points 0..k.")
+
+
 class Retrying(BaseModel):
     """A job's worker died; the job runs once more, on another node where there is one."""
 
@@ -118,15 +139,30 @@ class Cancelled(BaseModel):
 
 
 DriverMessage = Annotated[
-    Connected | Unreachable | Started | Progressed | Retrying | Finished | Failed | Cancelled,
+    Connected | Unreachable | Started | Progressed | Scored | Retrying | Finished | Failed | Cancelled,
     Field(discriminator="kind"),
 ]
 
 
 class DriverRequest(BaseModel):
-    """What the host sends the driver on its stdin: the cluster and the jobs (by the host's index)."""
+    """What the host sends the driver on its stdin first: the cluster and the jobs (by the host's index)."""
 
     model_config = _PLAIN
 
     address: str | None = Field(description="The cluster's address; None lets Ray find it (RAY_ADDRESS).")
     jobs: dict[int, CandidateJob]
+    gated: bool = Field(
+        False, description="A stopping rule is on: the jobs wait for `Answer`s at their points."
+    )
+
+
+class Answer(BaseModel):
+    """The host's gate's answer at a job's scoring point: the lines after the request on the driver's stdin."""
+
+    model_config = _PLAIN
+
+    index: int
+    point: int
+    stop: bool
+    rule: Literal["median", "halving"]
+    reason: str | None = None

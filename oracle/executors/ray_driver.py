@@ -4,7 +4,8 @@
 cluster, reports its size (with no jobs, that is all it does), runs each job as a task of one CPU
 (`train`, which the workers import from the installed package), and writes `DriverMessage` lines on
 stdout until every job has finished. Workers report their progress to a `ProgressBoard` actor, which
-this process drains and forwards.
+this process drains and forwards; so do gated jobs their scoring points, and they wait on the board for
+the answer that the host's gate sends on this process's stdin (oracle/executors/jobs.py draws it).
 
 Faults: a task whose worker dies (killed, its node lost, out of memory) runs once more, on another
 node where there is one, then is reported `killed`. The end of stdin (the host's Ctrl-C, or the host's
@@ -14,6 +15,7 @@ on every node, since a killed task leaves its scratch dir behind.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import os
@@ -27,6 +29,7 @@ from ray.exceptions import GetTimeoutError, RayTaskError, TaskCancelledError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
 from oracle.executors.jobs import (
+    Answer,
     Cancelled,
     CandidateJob,
     CandidateOutcome,
@@ -36,10 +39,12 @@ from oracle.executors.jobs import (
     Finished,
     Progressed,
     Retrying,
+    Scored,
     Started,
     Unreachable,
 )
 from oracle.executors.worker import clean_scratch, run_job, scratch_root
+from oracle.gates import ScoringPoint
 
 DRAIN_EVERY = 0.5
 """Seconds between two drains of the progress board."""
@@ -47,21 +52,34 @@ DRAIN_EVERY = 0.5
 
 @ray.remote(num_cpus=0)
 class ProgressBoard:
-    """Workers post events here (fire and forget); the driver takes them in batches."""
+    """Workers post events here (fire and forget); the driver takes them in batches. A gated job asks
+    for the host's answer at a scoring point here too, and waits (an async actor: many may wait)."""
 
     def __init__(self) -> None:
         self._events: list[dict[str, Any]] = []
+        self._answers: dict[tuple[int, int], dict[str, Any]] = {}
+        self._answered: dict[tuple[int, int], asyncio.Event] = {}
 
-    def post(self, event: dict[str, Any]) -> None:
+    async def post(self, event: dict[str, Any]) -> None:
         self._events.append(event)
 
-    def drain(self) -> list[dict[str, Any]]:
+    async def drain(self) -> list[dict[str, Any]]:
         events, self._events = self._events, []
         return events
 
+    async def decide(self, answer: dict[str, Any]) -> None:
+        key = (answer["index"], answer["point"])
+        self._answers[key] = answer
+        self._answered.setdefault(key, asyncio.Event()).set()
+
+    async def answer(self, index: int, point: int) -> dict[str, Any]:
+        event = self._answered.setdefault((index, point), asyncio.Event())
+        await event.wait()
+        return self._answers[(index, point)]
+
 
 @ray.remote(num_cpus=1, max_retries=0)
-def train(index: int, attempt: int, job: CandidateJob, board: Any) -> CandidateOutcome:
+def train(index: int, attempt: int, job: CandidateJob, board: Any, gated: bool = False) -> CandidateOutcome:
     """One job on the worker this task landed on."""
     node = ray.get_runtime_context().get_node_id()
     board.post.remote(Started(index=index, attempt=attempt, node=node, pid=os.getpid()).model_dump())
@@ -69,7 +87,15 @@ def train(index: int, attempt: int, job: CandidateJob, board: Any) -> CandidateO
     def progress(file: str, timesteps: int, total: int) -> None:
         board.post.remote(Progressed(index=index, timesteps=timesteps, total=total).model_dump())
 
-    return run_job(job, executor=f"ray:{node}", progress=progress)
+    def ask(point: ScoringPoint) -> Answer:
+        scored = Scored(
+            index=index, point=point.index, points=point.points, units=point.units, curve=list(point.curve)
+        )
+        board.post.remote(scored.model_dump())
+        # Blocking in ray.get lends this task's CPU to the cluster until the host answers.
+        return Answer.model_validate(ray.get(board.answer.remote(index, point.index)))
+
+    return run_job(job, executor=f"ray:{node}", progress=progress, ask=ask if gated else None)
 
 
 @ray.remote(num_cpus=0, max_retries=0)
@@ -82,6 +108,7 @@ class _Driver:
     def __init__(self, out: Any, request: DriverRequest):
         self.out = out
         self.jobs = request.jobs
+        self.gated = request.gated
         self.cancelled = threading.Event()
         self.board: Any = None
         self.running: dict[Any, tuple[int, int]] = {}  # task ref -> (job index, attempt)
@@ -127,7 +154,7 @@ class _Driver:
         others = [n["NodeID"] for n in _alive_nodes() if n["Resources"].get("CPU") and n["NodeID"] != avoid]
         if avoid is not None and others:
             options["scheduling_strategy"] = NodeAffinitySchedulingStrategy(others[0], soft=True)
-        ref = train.options(**options).remote(index, attempt, self.jobs[index], self.board)
+        ref = train.options(**options).remote(index, attempt, self.jobs[index], self.board, self.gated)
         self.running[ref] = (index, attempt)
         self.started_at.setdefault(index, time.monotonic())
 
@@ -140,8 +167,15 @@ class _Driver:
             if event["kind"] == "started":
                 self.node_of[event["index"]] = event["node"]
                 self.emit(Started.model_validate(event))
+            elif event["kind"] == "scored":
+                self.emit(Scored.model_validate(event))
             else:
                 self.emit(Progressed.model_validate(event))
+
+    def answer(self, answer: Answer) -> None:
+        """Hand the host's answer to the job waiting for it (the board keeps it for a job run again)."""
+        if self.board is not None:
+            self.board.decide.remote(answer.model_dump())
 
     def collect(self, ref: Any) -> None:
         index, attempt = self.running.pop(ref)
@@ -221,11 +255,12 @@ def _why(exc: BaseException) -> str:
     return why
 
 
-def _cancel_at_end_of_input(cancelled: threading.Event) -> None:
-    # The host closes our stdin to cancel (Ctrl-C), and so does a host that dies.
-    for _ in sys.stdin:
-        pass
-    cancelled.set()
+def _answers_until_end_of_input(driver: _Driver) -> None:
+    # After the request, the host's stdin lines are its gate's answers. It closes our stdin to cancel
+    # (Ctrl-C), and so does a host that dies.
+    for line in sys.stdin:
+        driver.answer(Answer.model_validate_json(line))
+    driver.cancelled.set()
 
 
 def main() -> int:
@@ -234,7 +269,7 @@ def main() -> int:
     os.dup2(2, 1)
     request = DriverRequest.model_validate_json(sys.stdin.readline())
     driver = _Driver(out, request)
-    threading.Thread(target=_cancel_at_end_of_input, args=(driver.cancelled,), daemon=True).start()
+    threading.Thread(target=_answers_until_end_of_input, args=(driver,), daemon=True).start()
     try:
         ray.init(address=request.address, log_to_driver=False, logging_level=logging.WARNING)
     except Exception as exc:

@@ -12,7 +12,9 @@ too (Ray's own SIGTERM handler, installed by `ray.init`, would end the driver be
 
 Here on the host: each outcome's Rerun segments are written into the run's segment dir (and sent to
 the live viewer, which a remote worker cannot reach), the kept policy is written where it was asked,
-and the workers' progress reaches the host's progress callback.
+and the workers' progress reaches the host's progress callback. With a gate (a stopping rule), each
+scoring point a remote job reports is decided here by the host's gate, on a thread of its own (a
+halving rung waits for the batch's other candidates), and answered on the driver's stdin.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -32,8 +35,16 @@ from pydantic import TypeAdapter
 
 from oracle.children import child_env
 from oracle.errors import ExecutorUnavailable
-from oracle.executors.jobs import CandidateJob, CandidateOutcome, DriverMessage, DriverRequest, Failed
-from oracle.gates import Gate
+from oracle.executors.jobs import (
+    Answer,
+    CandidateJob,
+    CandidateOutcome,
+    DriverMessage,
+    DriverRequest,
+    Failed,
+    Scored,
+)
+from oracle.gates import Gate, ScoringPoint
 from oracle.job import Progress, profile_label
 from oracle.normalise import code_sha
 from oracle.recording import live_stream, read_chunks, write_atomic
@@ -137,15 +148,11 @@ class RayExecutor:
     def run(
         self, jobs: Sequence[CandidateJob], progress: Progress | None = None, gate: Gate | None = None
     ) -> list[CandidateResult]:
-        if gate is not None:
-            raise ValueError(
-                "stopping rules do not reach the Ray executor's candidates yet: use --executor local"
-            )
         pending = dict(enumerate(jobs))
         results: dict[int, CandidateResult] = {}
         lost_since: float | None = None
         while pending:
-            connected, why = self._drive(pending, results, progress)
+            connected, why = self._drive(_Batch(self, pending, results, progress, gate))
             if not pending:
                 break
             if connected or lost_since is None:
@@ -161,12 +168,7 @@ class RayExecutor:
             time.sleep(self.retry_every)
         return [results[index] for index in range(len(jobs))]
 
-    def _drive(
-        self,
-        pending: dict[int, CandidateJob],
-        results: dict[int, CandidateResult],
-        progress: Progress | None,
-    ) -> tuple[bool, str]:
+    def _drive(self, batch: _Batch) -> tuple[bool, str]:
         """One driver, until it ends: whether it reached the cluster, and why it ended early if it did."""
         log = open(self.log_path, "ab") if self.log_path else subprocess.DEVNULL  # noqa: SIM115
         proc = subprocess.Popen(
@@ -178,38 +180,26 @@ class RayExecutor:
             text=True,
             start_new_session=True,  # a Ctrl-C reaches the host alone, which cancels in order
         )
-        connected, why = False, ""
         try:
-            # stdin stays open: its end (the host cancelling, or dying) tells the driver to cancel.
-            proc.stdin.write(DriverRequest(address=self.address, jobs=pending).model_dump_json() + "\n")
-            proc.stdin.flush()
+            # stdin stays open: its end (the host cancelling, or dying) tells the driver to cancel; the
+            # gate's answers go there meanwhile.
+            request = DriverRequest(address=self.address, jobs=batch.pending, gated=batch.gate is not None)
+            batch.send(proc, request)
             for line in proc.stdout:
-                message = _messages.validate_json(line)
-                if message.kind == "connected":
-                    connected = True
-                elif message.kind == "unreachable":
-                    why = message.message
-                elif message.kind == "progress":
-                    if progress is not None and message.index in pending:
-                        progress(pending[message.index].file, message.timesteps, message.total)
-                elif message.kind == "retrying":
-                    print(f"ray: {pending[message.index].file}: {message.message}", file=sys.stderr)
-                elif message.kind == "finished" and message.index in pending:
-                    job = pending.pop(message.index)
-                    results[message.index] = self._keep(job, message.outcome)
-                elif message.kind == "failed" and message.index in pending:
-                    results[message.index] = _failed(pending.pop(message.index), message)
+                batch.handle(proc, _messages.validate_json(line))
             status = proc.wait()
-            proc.stdin.close()
+            with batch.writing:
+                proc.stdin.close()
         except BaseException:
             self._cancel(proc)
             raise
         finally:
             if log is not subprocess.DEVNULL:
                 log.close()
-        if pending and not why:
-            why = f"the Ray driver ended (status {status}) with {len(pending)} candidates unfinished"
-        return connected, why
+        why = batch.why
+        if batch.pending and not why:
+            why = f"the Ray driver ended (status {status}) with {len(batch.pending)} candidates unfinished"
+        return batch.connected, why
 
     def _keep(self, job: CandidateJob, outcome: CandidateOutcome) -> CandidateResult:
         if job.recording is not None and outcome.segments:
@@ -252,6 +242,54 @@ class RayExecutor:
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.communicate()
+
+
+class _Batch:
+    """A batch on the cluster, across its drivers: what is pending, what came back, the gate's answers."""
+
+    def __init__(self, executor: RayExecutor, pending, results, progress: Progress | None, gate: Gate | None):
+        self.executor, self.pending, self.results = executor, pending, results
+        self.progress, self.gate = progress, gate
+        self.connected, self.why = False, ""
+        self.writing = threading.Lock()
+        """Held to write a line on the driver's stdin (answers come from threads of their own)."""
+
+    def send(self, proc: subprocess.Popen, message) -> None:
+        with self.writing, contextlib.suppress(OSError, ValueError):  # a driver gone is seen by its end
+            proc.stdin.write(message.model_dump_json() + "\n")
+            proc.stdin.flush()
+
+    def handle(self, proc: subprocess.Popen, message) -> None:
+        kind, index = message.kind, getattr(message, "index", None)
+        if kind == "connected":
+            self.connected = True
+        elif kind == "unreachable":
+            self.why = message.message
+        elif kind == "progress" and self.progress is not None and index in self.pending:
+            self.progress(self.pending[index].file, message.timesteps, message.total)
+        elif kind == "scored" and self.gate is not None and index in self.pending:
+            # A rung may wait for other candidates: each answer on a thread of its own.
+            threading.Thread(target=self._answer, args=(proc, message), daemon=True).start()
+        elif kind == "retrying":
+            print(f"ray: {self.pending[index].file}: {message.message}", file=sys.stderr)
+        elif kind in ("finished", "failed") and index in self.pending:
+            job = self.pending.pop(index)
+            done = self.executor._keep(job, message.outcome) if kind == "finished" else _failed(job, message)
+            self.results[index] = done
+            if self.gate is not None:
+                self.gate.leave(index)
+
+    def _answer(self, proc: subprocess.Popen, scored: Scored) -> None:
+        point = ScoringPoint(scored.point, scored.points, scored.units, tuple(scored.curve))
+        verdict = self.gate.decide(scored.index, point)
+        answer = Answer(
+            index=scored.index,
+            point=scored.point,
+            stop=verdict.stop,
+            rule=self.gate.rule,
+            reason=verdict.reason,
+        )
+        self.send(proc, answer)
 
 
 def _failed(job: CandidateJob, report: Failed) -> CandidateResult:

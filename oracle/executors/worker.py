@@ -3,7 +3,8 @@
 Shared by every worker process of one machine, under the scratch root (`$ARBO_SCRATCH`, default
 `<tmp>/arbo-scratch`):
 
-    cpu-slots/cpu<k>.lock   held (flock) by the job training on CPU k: Ray counts CPUs but pins nothing
+    cpu-slots/cpu<k>.lock   held (flock) by the job training on CPU k: Ray counts CPUs but pins nothing;
+                            a job waiting for the host's gate (a halving rung) lets go of it meanwhile
     job-<id>.lock           held by the job that owns job-<id>/ for as long as it runs
     job-<id>/               its TMPDIR: the learner's workdir and checkpoints, the reward worker's home,
                             SB3's and torch's leftovers, the Rerun segments before they go back
@@ -26,8 +27,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from oracle.evaluation import evaluate
-from oracle.executors.jobs import CandidateOutcome, Segment
+from oracle.executors.jobs import Answer, CandidateOutcome, Segment
+from oracle.gates import Decision, ScoringPoint
 from oracle.job import CandidateJob
+from oracle.stopping import Verdict
 
 SCRATCH_ENV = "ARBO_SCRATCH"
 
@@ -88,26 +91,66 @@ def private_dir(root: Path) -> Iterator[Path]:
             lock_path.unlink(missing_ok=True)
 
 
+class CpuSlot:
+    """A CPU no other job of this machine trains on, held (a lock file) from `take` to `give_back`;
+    the kernel drops the lock of a job that dies."""
+
+    def __init__(self, root: Path):
+        self.slots = root / "cpu-slots"
+        self.cpu: int | None = None
+        self._lock = None
+
+    def take(self) -> int:
+        allowed = sorted(os.sched_getaffinity(0))
+        while True:
+            for cpu in allowed:
+                lock = open(self.slots / f"cpu{cpu}.lock", "a")  # noqa: SIM115 (held until given back)
+                try:
+                    fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                except BlockingIOError:
+                    lock.close()
+                    continue
+                self.cpu, self._lock = cpu, lock
+                return cpu
+            # More jobs than CPUs on this machine (a node started with more --num-cpus than it has, or
+            # candidates past a halving rung while others wait at it).
+            time.sleep(0.5)
+
+    def give_back(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self.cpu, self._lock = None, None
+
+
 @contextlib.contextmanager
 def cpu_slot(root: Path) -> Iterator[int]:
     """A CPU no other job of this machine trains on, held until the job ends (or dies)."""
-    allowed = sorted(os.sched_getaffinity(0))
-    slots = root / "cpu-slots"
-    while True:
-        for cpu in allowed:
-            lock = open(slots / f"cpu{cpu}.lock", "a")  # noqa: SIM115 (held for the job's life)
-            try:
-                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                lock.close()
-                continue
-            try:
-                yield cpu
-            finally:
-                lock.close()
-            return
-        # More jobs than CPUs on this machine (a node started with more --num-cpus than it has).
-        time.sleep(0.5)
+    slot = CpuSlot(root)
+    try:
+        yield slot.take()
+    finally:
+        slot.give_back()
+
+
+Ask = Callable[[ScoringPoint], Answer]
+"""Puts a scoring point to the host's gate and blocks until it answers (the Ray driver's board)."""
+
+
+@dataclasses.dataclass
+class _RemoteGate:
+    """A job's gate on a worker: the host decides; the CPU is given back while waiting for it."""
+
+    ask: Ask
+    slot: CpuSlot
+
+    def decide(self, point: ScoringPoint) -> Decision:
+        self.slot.give_back()
+        try:
+            answer = self.ask(point)
+        finally:
+            cpu = self.slot.take()
+        verdict = Verdict(stop=answer.stop, reason=answer.reason)
+        return Decision(verdict, answer.rule, cpu=None if answer.stop else cpu)
 
 
 @contextlib.contextmanager
@@ -126,12 +169,26 @@ def _tempdir(folder: Path) -> Iterator[None]:
 
 
 def run_job(
-    job: CandidateJob, executor: str, progress: Callable[[str, int, int], None] | None = None
+    job: CandidateJob,
+    executor: str,
+    progress: Callable[[str, int, int], None] | None = None,
+    ask: Ask | None = None,
 ) -> CandidateOutcome:
-    """Train and score `job` on this machine; return the result and the files the host keeps."""
+    """Train and score `job` on this machine; return the result and the files the host keeps. With
+    `ask`, each scoring point is put to the host's gate through it (a stopping rule is on)."""
     root = scratch_root()
     clean_scratch(root, wait=0.0)
-    with cpu_slot(root) as cpu, private_dir(root) as scratch:
+    slot = CpuSlot(root)
+    cpu = slot.take()
+    gate = _RemoteGate(ask, slot) if ask is not None else None
+    try:
+        return _run_here(job.model_copy(update={"cpu": cpu}), executor, progress, gate, root)
+    finally:
+        slot.give_back()
+
+
+def _run_here(job: CandidateJob, executor: str, progress, gate, root: Path) -> CandidateOutcome:
+    with private_dir(root) as scratch:
         tmp = scratch / "tmp"
         tmp.mkdir(mode=0o711)
         segments = scratch / "segments"
@@ -141,10 +198,10 @@ def run_job(
             else None
         )
         policy = scratch / "policy.pt" if job.keep_policy else None
-        # The same job with this machine's paths: its CPU, its segment dir, its policy file.
-        here = {"cpu": cpu, "recording": recording, "keep_policy": str(policy) if policy else None}
+        # The same job with this machine's paths: its segment dir, its policy file.
+        here = {"recording": recording, "keep_policy": str(policy) if policy else None}
         with _tempdir(tmp):
-            result = evaluate(job.model_copy(update=here), progress=progress)
+            result = evaluate(job.model_copy(update=here), progress=progress, gate=gate)
         return CandidateOutcome(
             result=result.model_copy(update={"executor": executor}),
             segments=[Segment(name=p.name, data=p.read_bytes()) for p in sorted(segments.glob("*.rrd"))],
