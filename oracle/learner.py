@@ -69,11 +69,13 @@ class CheckpointPlan:
 
     thresholds: tuple[int, ...]
     """Timesteps, rising; the last is the budget, which the save at the end of training serves."""
+    on_records: bool = False
+    """The scoring points are the training-episode records (a task scored on them), not these."""
 
     @classmethod
-    def even(cls, total: int, count: int) -> CheckpointPlan:
+    def even(cls, total: int, count: int, on_records: bool = False) -> CheckpointPlan:
         """`count` checkpoints evenly spaced over `total` timesteps, the last at the end."""
-        return cls(tuple(round(total * (k + 1) / count) for k in range(count)))
+        return cls(tuple(round(total * (k + 1) / count) for k in range(count)), on_records)
 
     def passed(self, timesteps: int) -> int:
         """How many thresholds `timesteps` has reached."""
@@ -180,18 +182,17 @@ class Recorder(BaseCallback):
         curves: Curves,
         relay: RewardRelay,
         answers: Answers | None = None,
-        on_records: bool = False,
     ):
         super().__init__()
         self.plan, self.checkpoints, self.curves, self.relay = plan, checkpoints, curves, relay
-        self.answers, self.on_records = answers, on_records
+        self.answers = answers
         self.saved = 0
         """Thresholds already served by a checkpoint."""
 
     def _on_step(self) -> bool:
         record = self.locals["infos"][0].get(EPISODE_KEY)
         if record is not None:
-            awaits = self._awaits(self.on_records)
+            awaits = self._awaits(self.plan.on_records)
             self.checkpoints.episode(self.num_timesteps, record, awaits)
             if awaits:
                 self.answers.wait()
@@ -202,7 +203,7 @@ class Recorder(BaseCallback):
         passed = self.plan.passed(self.num_timesteps)
         if passed > self.saved:
             self.saved = passed
-            awaits = self._awaits(not self.on_records)
+            awaits = self._awaits(not self.plan.on_records)
             self.checkpoints.save(self.num_timesteps, awaits)
             if awaits:
                 self.answers.wait()
@@ -247,7 +248,7 @@ def train(job: LearnerJob, events: EventStream, stdin: TextIO) -> DoneEvent | Fa
     try:
         worker.start()
         relay = RewardRelay(_vec_env(task, job), worker, spec, rollout_steps)
-        outcome = _learn(task, job, events, relay, curves, Answers(stdin) if job.gated else None)
+        outcome = _learn(task, job, relay, curves, Answers(stdin) if job.gated else None)
     except CandidateFailure as failure:
         outcome = FailedEvent(
             kind=failure.kind,
@@ -262,9 +263,7 @@ def train(job: LearnerJob, events: EventStream, stdin: TextIO) -> DoneEvent | Fa
     return outcome.model_copy(update={"worker_cpu_seconds": worker.unreaped_cpu_seconds})
 
 
-def _learn(
-    task, job: LearnerJob, events: EventStream, relay: RewardRelay, curves: Curves, answers
-) -> DoneEvent:
+def _learn(task, job: LearnerJob, relay: RewardRelay, curves: Curves, answers: Answers | None) -> DoneEvent:
     """The SB3 run itself: to the end of the budget, or to the scoring point the oracle stops it at."""
     from oracle.algorithms import build_model
 
@@ -272,10 +271,11 @@ def _learn(
     training = spec.training
     per_rollout = relay.rollout_steps is not None
     model, env = build_model(training, relay, job.seed, rollout_relay=relay if per_rollout else None)
-    checkpoints = Checkpoints(events, model, env, training.normalize_obs, Path(job.workdir) / "checkpoints")
-    plan = CheckpointPlan.even(job.timesteps, spec.profile(job.profile).checkpoints)
+    folder = Path(job.workdir) / "checkpoints"
+    checkpoints = Checkpoints(curves.events, model, env, training.normalize_obs, folder)
     on_records = spec.metric.scored_on == "training_episodes"
-    recorder = Recorder(plan, checkpoints, curves, relay, answers, on_records)
+    plan = CheckpointPlan.even(job.timesteps, spec.profile(job.profile).checkpoints, on_records)
+    recorder = Recorder(plan, checkpoints, curves, relay, answers)
     curves.started = time.monotonic()
     stopped = False
     try:

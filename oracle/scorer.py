@@ -90,12 +90,13 @@ def score(start: ScorerStart, requests: Iterable[ScoreRequest], out) -> None:
     if start.trajectories is not None and policies:
         _record_trajectories(task, start.trajectories, values, policies, out)
     if start.recording and values:
-        _record(task, start, values, policies, last, seeds)
+        _record(task, start, values, policies, last)
 
 
-def _record(task, start: ScorerStart, values, policies, last: ScoreRequest | None, seeds) -> None:
+def _record(task, start: ScorerStart, values, policies, last: ScoreRequest | None) -> None:
     from oracle.rollout import record_scoring
 
+    seed = task.spec.metric.seed_base  # the first held-out episode's
     try:
         if start.on_records:
             # Training episodes cannot be replayed (they explored); show the trained policy instead.
@@ -106,7 +107,7 @@ def _record(task, start: ScorerStart, values, policies, last: ScoreRequest | Non
             best = max(values, key=lambda t: (values[t], t))
             policy = policies[best]
             about = f"Checkpoint at {best:,} timesteps ({task.spec.metric.key} {values[best]:g})"
-        record_scoring(task, start.recording, values, policy, f"{about}, held-out seed {seeds[0]}.", seeds[0])
+        record_scoring(task, start.recording, values, policy, f"{about}, held-out seed {seed}.", seed)
     except Exception:  # the recording is for watching; the score stands without it
         traceback.print_exc()
 

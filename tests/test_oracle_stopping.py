@@ -12,7 +12,7 @@ import pytest
 import oracle
 from oracle.gates import Decision, HalvingGate, Pruning
 from oracle.stopping import StopRules, Verdict, halving_verdicts
-from tests.conftest import REFERENCE, SPARSE, TIGHT, jobs_of, needs_namespaces
+from tests.conftest import REFERENCE, SPARSE, TIGHT, jobs_of, needs_namespaces, quick
 
 PLAIN = StopRules(kappa=0.0, min_history=0)
 """Halving and median without a margin or history: the rules as they would stop a first round."""
@@ -209,3 +209,43 @@ def test_a_traffic_candidate_stops_at_a_training_episode_and_is_scored_on_the_ep
     assert result.series["negative_delay"].values == [result.score]
     assert (result.stopped_at, result.trained) == (1, 1)
     assert result.timesteps == 120
+
+
+BURNER = """
+import os, time
+
+calls = 0
+
+
+def compute_reward(state, action):
+    global calls
+    calls += 1
+    done = time.process_time() + 0.001  # some CPU per state, in the sandboxed worker
+    while time.process_time() < done:
+        pass
+    if calls % 512 == 0:  # at each rollout's end: what this process has used so far
+        used = os.times()
+        print(f"worker-cpu {used.user + used.system:.3f}", flush=True)
+    return 0.0, {}
+"""
+
+
+@pytest.mark.mujoco
+def test_a_candidates_cpu_seconds_are_its_learners_scorers_and_sandboxed_reward_workers():
+    import resource
+
+    def children() -> float:
+        usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return usage.ru_utime + usage.ru_stime
+
+    before = children()
+    burner = quick(BURNER)
+    reaped = children() - before  # the learner and the scorer, and what each of them reaped
+    assert burner.ok, burner.error
+    worker = float(burner.train_log.rsplit("worker-cpu ", 1)[1].split()[0])
+    assert worker > 1.5
+    # Sandboxed in namespaces, the reward worker is reaped by no process of the oracle: it is counted
+    # from /proc before it is killed. Without them the learner reaps it, and wait4 counts it.
+    unreaped = worker if burner.isolation == "namespaces" else 0.0
+    assert reaped + 0.9 * unreaped <= burner.cpu_seconds <= reaped + 1.1 * unreaped + 0.2
+    assert 0 < burner.score_cpu_seconds < reaped

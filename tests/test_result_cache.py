@@ -31,6 +31,21 @@ def test_a_stored_result_comes_back_from_a_cache_with_the_same_key(tmp_path: Pat
     assert again.rejected == []
 
 
+def test_a_result_a_stopping_rule_ended_is_not_stored():
+    # Where it stopped depended on the other candidates of its round, not on its code and seed alone.
+    cache = ResultCache(Path("/nonexistent/never-written"), key=KEY)
+    stopped = result().model_copy(update={"stopped_at": 1024, "stop_rule": "halving", "stop_reason": "r"})
+    assert cache.put(stopped) is False
+
+
+def test_an_old_entry_without_the_cost_fields_still_reads():
+    old = json.loads(result().model_dump_json())
+    for name in ("trained", "cpu_seconds", "score_cpu_seconds", "stopped_at", "stop_rule", "stop_reason"):
+        del old[name]
+    back = CandidateResult.model_validate(old)
+    assert (back.trained, back.cpu_seconds, back.stopped_at, back.stop_reason) == (0, 0.0, None, None)
+
+
 @pytest.mark.parametrize(
     "forge",
     [
