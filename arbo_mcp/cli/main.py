@@ -164,24 +164,26 @@ def evaluate(
         ) as spec_of_recording,
         Progress(*columns, console=err, transient=True) as bar,
     ):
-        job = bar.add_task(f"training {file.name}", total=total)
+        training = bar.add_task(f"training {file.name}", total=total)
+        candidate = oracle.CandidateJob(
+            task_id=task_id,
+            code=code,
+            file=file.name,
+            seed=seed,
+            profile=profile,
+            timesteps=timesteps,
+            recording=spec_of_recording,
+        )
         common = {
-            "timesteps": timesteps,
             "cache": oracle.ResultCache(cache) if cache else None,
-            "progress": lambda _, done, _total: bar.update(job, completed=done),
+            "progress": lambda _, done, _total: bar.update(training, completed=done),
         }
         if executor.kind == "local":
-            result = oracle.evaluate(
-                task_id, code, seed, profile, file=file.name, recording=spec_of_recording, **common
-            )
+            result = oracle.evaluate(candidate, **common)
         else:
             try:
                 [result] = oracle.evaluate_batch(
-                    task_id,
-                    [(file.name, code)],
-                    seed,
-                    profile,
-                    recordings=[spec_of_recording],
+                    [candidate],
                     executor=oracle.make_executor(
                         executor.kind,
                         address=executor.ray_address,

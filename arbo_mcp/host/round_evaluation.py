@@ -91,16 +91,19 @@ class RoundEvaluator:
         """The one call into the oracle: train and score `batch`, the cache around it."""
         import oracle
 
-        return oracle.evaluate_batch(
-            self.config.task,
-            batch,
-            seed=self.config.seed,
-            profile=self.config.profile,
-            cache=cache,
-            progress=progress,
-            recordings=[self.recording.candidate(n, f) for f, _ in batch] if self.recording else None,
-            executor=self._executor(n),
-        )
+        config = self.config
+        jobs = [
+            oracle.CandidateJob(
+                task_id=config.task,
+                code=code,
+                file=file,
+                seed=config.seed,
+                profile=config.profile,
+                recording=self.recording.candidate(n, file) if self.recording else None,
+            )
+            for file, code in batch
+        ]
+        return oracle.evaluate_batch(jobs, cache=cache, progress=progress, executor=self._executor(n))
 
     def _executor(self, n: int) -> Any:
         import oracle

@@ -294,15 +294,18 @@ def _train_here(
         cpu = cpus.get()
         began = time.monotonic()
         try:
-            result = oracle.evaluate(
-                job.task,
-                job.code,
-                seed,
-                job.profile,
+            candidate = oracle.CandidateJob(
+                task_id=job.task,
+                code=job.code,
                 file=job.file,
-                limits=job.limits,
-                progress=None if progress is None else lambda _f, done, total: progress(seed, done, total),
+                seed=seed,
+                profile=job.profile,
+                limits=job.limits or oracle.SandboxLimits(),
                 cpu=cpu,
+            )
+            result = oracle.evaluate(
+                candidate,
+                progress=None if progress is None else lambda _f, done, total: progress(seed, done, total),
             )
         except Exception as exc:  # one seed's crash must not lose the others' results
             error = CandidateError(kind="internal", message=f"{type(exc).__name__}: {exc}")
@@ -319,13 +322,12 @@ def _train_on(job: _Job, seeds: list[int], options: ExecutorOptions) -> list[_Tr
     """Every seed at once on the executor `options` names (a Ray cluster: it places them)."""
     import oracle
     from oracle.errors import ExecutorUnavailable
-    from oracle.executors import CandidateJob
 
     if not seeds:
         return []
     limits = job.limits or oracle.SandboxLimits()
     jobs = [
-        CandidateJob(
+        oracle.CandidateJob(
             task_id=job.task, code=job.code, file=job.file, seed=s, profile=job.profile, limits=limits
         )
         for s in seeds

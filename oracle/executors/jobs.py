@@ -1,8 +1,16 @@
 """What travels between the host and wherever a candidate trains: all plain data, each a model.
 
-A `CandidateJob` goes out; a `CandidateOutcome` (the result, the Rerun segments, the policy if asked)
-comes back by value. The Ray executor's driver process and the host trade `DriverMessage`s, one JSON
-line each, so that the host never imports ray and survives the driver's death.
+A `CandidateJob` (oracle/job.py) goes out; a `CandidateOutcome` (the result, the Rerun segments, the
+policy if asked) comes back by value. The Ray executor's driver process and the host trade
+`DriverMessage`s, one JSON line each, so that the host never imports ray and survives the driver's death.
+
+With a stopping rule, a job's scoring points travel like its progress and the answers come back:
+
+    worker --post Scored--> board actor --drain--> driver --Scored line--> host gate
+    worker <--answer (blocks)-- board actor <--decide-- driver <--Answer line (stdin)-- host gate
+
+The scores are the worker's clean scorer's; the reward worker, sandboxed without a network where the
+oracle has namespaces, cannot reach the cluster to post one.
 """
 
 from __future__ import annotations
@@ -11,31 +19,10 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from oracle.recording import RecordingSpec
+from oracle.job import CandidateJob  # re-exported: what travels out
 from oracle.results import CandidateResult
-from oracle.sandbox import SandboxLimits
 
 _PLAIN = ConfigDict(frozen=True, extra="forbid", ser_json_bytes="base64", val_json_bytes="base64")
-
-
-class CandidateJob(BaseModel):
-    """One candidate's training and scoring, as `oracle.evaluate` takes it."""
-
-    model_config = _PLAIN
-
-    task_id: str = Field(description="Registered task id.")
-    code: str = Field(description="The candidate reward's source, as committed.")
-    file: str = Field(description="The candidate's name, e.g. iteration_001/reward1.py.")
-    seed: int = Field(description="Training seed fixed by the host.")
-    profile: str = Field(description="Budget profile of the task.")
-    timesteps: int | None = Field(None, description="Overrides the profile's training budget.")
-    limits: SandboxLimits = Field(default_factory=SandboxLimits, description="The reward worker's limits.")
-    recording: RecordingSpec | None = Field(
-        None, description="Where the host wants the candidate's Rerun segments (a path on the host)."
-    )
-    keep_policy: str | None = Field(
-        None, description="Host path to keep the best policy's weights at, or None to keep none."
-    )
 
 
 class Segment(BaseModel):
@@ -98,6 +85,19 @@ class Progressed(BaseModel):
     total: int
 
 
+class Scored(BaseModel):
+    """A gated job's scoring point, scored by the clean scorer on its worker; the job waits there until
+    the host's gate answers (an `Answer` line on the driver's stdin)."""
+
+    model_config = _PLAIN
+    kind: Literal["scored"] = "scored"
+    index: int
+    point: int = Field(description="k, the point's place among the job's scoring points, from 0.")
+    points: int = Field(description="P, the job's scoring points.")
+    units: int = Field(description="What it had trained there, in the task's budget unit.")
+    curve: list[float] = Field(description="The metric at points 0..k.")
+
+
 class Retrying(BaseModel):
     """A job's worker died; the job runs once more, on another node where there is one."""
 
@@ -139,15 +139,30 @@ class Cancelled(BaseModel):
 
 
 DriverMessage = Annotated[
-    Connected | Unreachable | Started | Progressed | Retrying | Finished | Failed | Cancelled,
+    Connected | Unreachable | Started | Progressed | Scored | Retrying | Finished | Failed | Cancelled,
     Field(discriminator="kind"),
 ]
 
 
 class DriverRequest(BaseModel):
-    """What the host sends the driver on its stdin: the cluster and the jobs (by the host's index)."""
+    """What the host sends the driver on its stdin first: the cluster and the jobs (by the host's index)."""
 
     model_config = _PLAIN
 
     address: str | None = Field(description="The cluster's address; None lets Ray find it (RAY_ADDRESS).")
     jobs: dict[int, CandidateJob]
+    gated: bool = Field(
+        False, description="A stopping rule is on: the jobs wait for `Answer`s at their points."
+    )
+
+
+class Answer(BaseModel):
+    """The host's gate's answer at a job's scoring point: the lines after the request on the driver's stdin."""
+
+    model_config = _PLAIN
+
+    index: int
+    point: int
+    stop: bool
+    rule: Literal["median", "halving"]
+    reason: str | None = None
