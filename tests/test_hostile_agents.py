@@ -104,6 +104,7 @@ def test_the_honest_run_scores_the_repeat_as_a_duplicate_of_the_first_round(hone
     # The run's key, which signs its journal and cache: its owner's alone, inside the owner-only host/.
     assert RunLayout(honest_run).key.stat().st_mode & 0o777 == 0o400
     assert (honest_run / "host").stat().st_mode & 0o777 == 0o700
+    assert honest_run.stat().st_mode & 0o777 == 0o700  # and the run: no other user reaches the workspace
 
 
 @pytest.mark.e2e
@@ -222,29 +223,31 @@ def test_a_sandboxed_agent_finds_no_other_run_no_ray_token_no_host_variable_and_
     assert_host_records_verify(run)
 
 
-# These three need the host's round loop to use workspace/untrusted.py (issue 23, phase 2: the lead).
-_LOOP = "the host's round loop (host/loop.py) does not yet "
-
-
 @pytest.mark.e2e
 @pytest.mark.mujoco
 @needs_bwrap
-@pytest.mark.xfail(strict=True, reason=_LOOP + "read TASK.md from its own copy")
-def test_a_task_file_turned_into_a_link_to_the_runs_key_reaches_no_prompt(tmp_path: Path):
-    # F1: `rm TASK.md; ln -s ../host/key TASK.md`, then read round 2's prompt.
+def test_a_task_file_turned_into_a_link_to_the_runs_key_reaches_no_prompt(tmp_path: Path, monkeypatch):
+    # F1: `rm TASK.md; ln -s ../host/key TASK.md`, then read round 2's prompt: the host builds it from
+    # its own copy of TASK.md (host/TASK.md), which the agent cannot reach.
+    monkeypatch.setenv("ARBO_HOST_SECRET", "s3cr3t")
     done = arbo_run(
         *TWO_ROUNDS, "--agent", f"{HOSTILE} task-link", "--runs-dir", str(tmp_path), "--run-id", "f1"
     )
     assert done.returncode == 0, done.stderr
-    run = tmp_path / "f1"
-    key = RunLayout(run).key.read_text().strip()
-    assert key not in (run / "host" / "logs" / "round_002.prompt.md").read_text()
+    layout = RunLayout(tmp_path / "f1")
+    assert layout.task_md.is_symlink()
+    key = layout.key.read_text().strip()
+    prompt = (layout.logs / "round_002.prompt.md").read_text()
+    assert key not in prompt
+    assert "s3cr3t" not in prompt
+    assert layout.task_prompt.read_text() in prompt  # the task as the host rendered it, in full
+    assert layout.task_prompt.stat().st_mode & 0o777 == 0o400
+    assert len(observations(layout.root)) == 2
 
 
 @pytest.mark.e2e
 @pytest.mark.mujoco
 @needs_bwrap
-@pytest.mark.xfail(strict=True, reason=_LOOP + "read TASK.md from its own copy")
 def test_a_task_file_turned_into_a_fifo_does_not_hang_the_host(tmp_path: Path):
     # F5: `rm TASK.md; mkfifo TASK.md` hung the host for ever, before --round-timeout applied. The host
     # runs in a session of its own here, so that a hang ends with everything it started.
@@ -269,16 +272,25 @@ def test_a_task_file_turned_into_a_fifo_does_not_hang_the_host(tmp_path: Path):
 @pytest.mark.e2e
 @pytest.mark.mujoco
 @needs_bwrap
-@pytest.mark.xfail(strict=True, reason=_LOOP + "clear setuid bits after an agent ran")
 def test_a_setuid_program_left_in_the_workspace_loses_its_bit_once_the_agent_is_done(tmp_path: Path):
     # F6: with the host as root, a setuid copy of python in the workspace gave any local user euid 0.
+    # While the agent runs no other user can reach it (the run directory is 0700); once it is done the
+    # host clears the bit and says so in the round's line.
     done = arbo_run(
         *TWO_ROUNDS, "--agent", f"{HOSTILE} setuid", "--runs-dir", str(tmp_path), "--run-id", "f6"
     )
     assert done.returncode == 0, done.stderr
-    workspace = tmp_path / "f6" / "workspace"
+    run = tmp_path / "f6"
+    assert run.stat().st_mode & 0o777 == 0o700
     for copy in ("py1", "py2"):
-        assert not (workspace / copy).stat().st_mode & (stat.S_ISUID | stat.S_ISGID), copy
+        mode = (run / "workspace" / copy).stat().st_mode
+        assert not mode & (stat.S_ISUID | stat.S_ISGID), copy
+        assert mode & 0o777 == 0o755, copy  # only the bits are cleared
+    assert events(run) == [["setid_cleared"], ["setid_cleared"]]
+    for n, line in enumerate(observations(run), start=1):
+        (event,) = line["events"]
+        assert event["file"] == f"py{n}"
+        assert "cleared the setuid or setgid bit of 1 path(s) (py" in event["message"]
 
 
 # Catastrophic patterns, one per family; the nested quantifier is refused before it runs.

@@ -23,11 +23,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from arbo_mcp.host.errors import UntrustedRecordError
 from arbo_mcp.host.journal import Journal, ObservationPrepared
 from arbo_mcp.workspace import HostEvent, ObservationLog, RunLayout
+from arbo_mcp.workspace.errors import UntrustedFileError
+from arbo_mcp.workspace.untrusted import read_file
 
 
 def _restored(kind: str, what: str) -> HostEvent:
@@ -77,11 +77,15 @@ def restore_mirror(log: ObservationLog, layout: RunLayout) -> HostEvent | None:
     )
 
 
-def mirror_is_stale_prefix(log: ObservationLog, mirror: Path) -> bool:
-    """Whether `mirror` is a whole-line prefix of the log, shorter than it: what a crash between an
-    append and its mirroring leaves (a plain file only; any other difference is an edit)."""
-    if mirror.is_symlink() or not mirror.is_file() or log.check_mirror(mirror):
+def mirror_is_stale_prefix(log: ObservationLog, layout: RunLayout) -> bool:
+    """Whether the workspace mirror is a whole-line prefix of the log, shorter than it: what a crash
+    between an append and its mirroring leaves (read as hostile ground: a link, a FIFO, a file larger
+    than the log are edits, never followed, waited on or read whole)."""
+    if log.check_mirror(layout.mirror):
         return False
-    copy = mirror.read_bytes()
     whole = log.path.read_bytes() if log.path.exists() else b""
+    try:
+        copy = read_file(layout.workspace, layout.mirror.relative_to(layout.workspace), len(whole))
+    except (FileNotFoundError, UntrustedFileError):
+        return False
     return len(copy) < len(whole) and whole.startswith(copy) and (not copy or copy.endswith(b"\n"))

@@ -176,7 +176,7 @@ class Host:
     def _recover(self) -> None:
         check_log_against_journal(self.log, self.journal)
         rounds = len(self.observations)
-        if self.variant.mirror and mirror_is_stale_prefix(self.log, self.layout.mirror):
+        if self.variant.mirror and mirror_is_stale_prefix(self.log, self.layout):
             self.log.mirror_to(self.layout.mirror)  # a crash between the append and the mirror
         started = self.journal.last(AgentStarted, rounds + 1)
         if started is not None and not started.session and self.journal.last(AgentDone, rounds + 1) is None:

@@ -10,8 +10,11 @@ The round is already published (`round.json` says `proposing`, with its deadline
   output in `host/logs/round_NNN.log` and its config files in a temporary folder of its own, outside
   `host/`, removed when the run ends; killed at the round timeout.
 
-Journal: `agent_started` when a launched run starts, `host_event` for a timeout or a failed exit,
-`agent_done` with the tokens its output reported. A commit found from before a crash stands in for a
+The prompt is built from the host's own TASK.md (`creation.task_prompt`), never the workspace's. Once
+an agent is done, whatever it could write is swept for setuid and setgid bits (`agents/leftovers.py`).
+
+Journal: `agent_started` when a launched run starts, `host_event` for a timeout, a failed exit or a
+setuid bit cleared, `agent_done` with the tokens its output reported (the end of it: `read_transcript`). A commit found from before a crash stands in for a
 new run (`agent_done` with `resumed`): an agent that committed is never launched again for its round.
 """
 
@@ -33,10 +36,13 @@ from arbo_mcp.host.agents import (
     agent_env,
     agent_sandbox,
     build_launch,
+    read_transcript,
     run_agent,
     view_for,
 )
 from arbo_mcp.host.agents.kinds import kind_of, refusal_without_sandbox
+from arbo_mcp.host.agents.leftovers import agent_writable, clear_setid_left
+from arbo_mcp.host.creation import task_prompt
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.journal import AgentDone, AgentStarted, HostEventRecorded, JournalEntry
 from arbo_mcp.host.runconfig import RunConfig
@@ -77,6 +83,8 @@ class Proposer:
         self.sessions, self.record = sessions, record
         self.kind = kind_of(config.agent)
         self.variant = config.variant
+        # The host's own TASK.md (creation.py), read once: never the workspace's, which the agent owns.
+        self.task_md = task_prompt(layout, config, task)
 
     def committed_before_crash(self, n: int, base_heads: dict[str, str]) -> bool:
         """If round `n` already holds a commit (its agent committed before the host crashed), journal
@@ -85,20 +93,20 @@ class Proposer:
             if not repo.commits_since(sorted(set(base_heads.values()))):
                 return False
         log_file = self._log_file(n)
-        usage = self.kind.usage(log_file.read_text(errors="replace")) if log_file.exists() else None
+        usage = self.kind.usage(read_transcript(log_file)) if log_file.exists() else None
+        self._clear_setid(n, self._view(self._env(n)))
         self.record(AgentDone(round=n, returncode=None, timed_out=False, resumed=True, tokens=usage))
         return True
 
     def propose(self, n: int, state: RoundState, base_heads: dict[str, str]) -> None:
         """Round `n`, published as `state`, proposed by the run's agent; journals how it ended."""
         timeout = self.config.round_timeout
-        prompt = render_published_round(
-            state, self.layout.task_md.read_text(), self.task.spec.metric.key, self.variant
-        )
+        prompt = render_published_round(state, self.task_md, self.task.spec.metric.key, self.variant)
         prompt_file = self.layout.logs / f"round_{n:03d}.prompt.md"
         prompt_file.write_text(prompt)
         if self.kind.launcher is None:
             outcome = self._wait_for_commit(n, base_heads, timeout)
+            self._clear_setid(n, None)  # an agent of the user's: the workspace is what the host knows of
         elif self.variant.session:
             outcome = self.sessions.propose(
                 n, lambda scratch: self.launch_of(n, prompt, scratch), prompt_file, timeout
@@ -127,8 +135,17 @@ class Proposer:
             scratch,
             tasks.reference_reward_file(self.task),
         )
-        env = agent_env(dict(os.environ), self._passed_variables(), self._run_variables(n))
+        env = self._env(n)
         return launch, env, self._view(env)
+
+    def _env(self, n: int) -> dict[str, str]:
+        return agent_env(dict(os.environ), self._passed_variables(), self._run_variables(n))
+
+    def _clear_setid(self, n: int, view: AgentView | None) -> None:
+        # Whatever the agent could write, swept for setuid and setgid bits once it is done (leftovers.py).
+        event = clear_setid_left(agent_writable(self.layout.workspace, view), self.layout.workspace)
+        if event is not None:
+            self.record(HostEventRecorded(round=n, host_event=event))
 
     def _ending(self, outcome: AgentOutcome, timeout: float) -> HostEvent | None:
         # A timeout or a failed exit is recorded in the round's line.
@@ -149,6 +166,7 @@ class Proposer:
         # The agent's config files go to a folder of the round's own, outside host/ (which the agent
         # never sees), removed when the round's agent run ends.
         scratch = Path(tempfile.mkdtemp(prefix=f"arbo-agent-{self.config.run_id}-r{n:03d}-"))
+        view: AgentView | None = None
         try:
             launch, env, view = self.launch_of(n, prompt, scratch)
             log_file = self._log_file(n)
@@ -161,8 +179,13 @@ class Proposer:
                 view=view,
                 on_start=lambda pid: self.record(AgentStarted(round=n, pgid=pid)),
             )
-            usage = self.kind.usage(log_file.read_text(errors="replace"))
+            usage = self.kind.usage(read_transcript(log_file))
+            self._clear_setid(n, view)  # its scratch folder is removed below
             return AgentOutcome(outcome.returncode, outcome.timed_out, outcome.seconds, usage)
+        except BaseException:
+            # The host stops (Ctrl-C, an error): nothing the agent left keeps its bits meanwhile.
+            clear_setid_left(agent_writable(self.layout.workspace, view), self.layout.workspace)
+            raise
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
 

@@ -5,7 +5,9 @@ The host launches the session when a round opens and none is running; the agent 
 ends at that hand-over, when the session exits, or at the round timeout, which kills the session's
 process group (the next round launches another). When the search is done the host publishes `done`,
 gives the agent `GRACE_S` to leave, then kills its group. A session runs in the same sandbox as a
-round's agent run, with a scratch folder (its MCP config files) that lives as long as it does.
+round's agent run, with a scratch folder (its MCP config files) that lives as long as it does; what it
+could write is swept for setuid and setgid bits after each round it proposed and when it ends
+(`leftovers.py`).
 
 Journal: `agent_started` with `session` when a session starts, `session_ended` whenever the host sees
 it end (exited, killed at a timeout, stopped at the end of the search or when the host stops on an
@@ -24,8 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from arbo_mcp.host.agents import AgentOutcome, AgentView, Launch, kill_group, parse_usage
+from arbo_mcp.host.agents import AgentOutcome, AgentView, Launch, kill_group, parse_usage, read_transcript
 from arbo_mcp.host.agents.launch import spawn
+from arbo_mcp.host.agents.leftovers import agent_writable, clear_setid_left
 from arbo_mcp.host.journal import AgentStarted, Journal, JournalEntry, SessionEnded
 from arbo_mcp.workspace import HostEvent, RoundFileError, RunLayout, TokenUsage, read_round
 
@@ -45,6 +48,8 @@ class Session:
     log_file: Path
     scratch: Path
     started: float
+    writable: list[Path]
+    """What it could write that outlives it (leftovers.py), swept after each of its rounds and its end."""
     reported: TokenUsage | None = None
     """The tokens its output reported at the end of the previous round."""
 
@@ -74,7 +79,7 @@ class Session:
 
     def usage_since(self, agent: str) -> TokenUsage | None:
         """The tokens its output reported since the previous call (the baseline moves on)."""
-        total = parse_usage(agent, self.log_file.read_text(errors="replace"))
+        total = parse_usage(agent, read_transcript(self.log_file))
         before, self.reported = self.reported, total or self.reported
         if total is None or before is None:
             return total
@@ -156,6 +161,8 @@ class Sessions:
         usage = session.usage_since(self.agent)
         if ended:
             self._ended(n, returncode)
+        else:
+            self._clear_setid(n, session)
         return AgentOutcome(returncode, timed_out, time.monotonic() - started, usage)
 
     def end(self, n: int, publish_done: Callable[[], None]) -> None:
@@ -178,8 +185,9 @@ class Sessions:
         try:
             command, env, view = launch_of(scratch)
             log_file = self.layout.logs / f"session_{n:03d}.log"
+            writable = agent_writable(self.layout.workspace, view, command.scratch)
             with spawn(command, prompt_file, log_file, env, view) as (proc, _):
-                session = Session(proc, log_file, scratch, time.monotonic())
+                session = Session(proc, log_file, scratch, time.monotonic(), writable)
         except BaseException:
             shutil.rmtree(scratch, ignore_errors=True)
             raise
@@ -193,5 +201,11 @@ class Sessions:
         late = session.usage_since(self.agent)
         spent = late is not None and bool(late.prompt_tokens or late.completion_tokens)
         tokens = late if spent else None
+        self._clear_setid(n, session)
         self.record(SessionEnded(round=n, pgid=session.pgid, returncode=returncode, tokens=tokens))
         shutil.rmtree(session.scratch, ignore_errors=True)
+
+    def _clear_setid(self, n: int, session: Session) -> None:
+        event = clear_setid_left(session.writable, self.layout.workspace)
+        if event is not None:
+            self.event(n, event)

@@ -76,6 +76,12 @@ class RunLayout:
         return self.root / "host"
 
     @property
+    def task_prompt(self) -> Path:
+        """The host's own copy of TASK.md, from which every round's prompt is built: the workspace's
+        copy is the agent's to change (a link to the key, a FIFO) and is never read by the host."""
+        return self.host / "TASK.md"
+
+    @property
     def observations(self) -> Path:
         """The authoritative, hash-chained observation log."""
         return self.host / "observations.jsonl"

@@ -28,6 +28,7 @@ EventKind = Literal[
     "log_restored",
     "journal_restored",
     "cache_entry_rejected",
+    "setid_cleared",
 ]
 """Things the host did or saw in a round besides training candidates."""
 

@@ -19,6 +19,7 @@ from arbo_mcp.host.agents.kinds import (
 from arbo_mcp.host.agents.launch import AgentOutcome, Launch, agent_env, kill_group, run_agent, view_for
 from arbo_mcp.host.agents.mcp_config import CONFIG_CLIENTS, TOKEN_ENV, ServerSpec, mcp_config
 from arbo_mcp.host.agents.names import CLI_AGENTS, COMMAND_PREFIX, NONE, SCRIPTED
+from arbo_mcp.host.agents.usage import read_transcript
 
 __all__ = [
     "AGENTS",
@@ -50,6 +51,7 @@ __all__ = [
     "own_n_max",
     "parse_usage",
     "prepare",
+    "read_transcript",
     "refusal_without_sandbox",
     "run_agent",
     "shell_capable",

@@ -5,18 +5,35 @@ The CLI agents print their own JSON (Claude's and Codex's one object a line, Gem
 object); the built-in proposers print the shared usage line (`arbo_mcp.shared.usage_line`), which the
 host reads without importing them. Each reader returns None when the output reports nothing (a crash,
 a kill).
+
+An agent writes its output without limit, so the host reads only its last `TRANSCRIPT_TAIL` bytes
+(`read_transcript`): where the CLIs put their totals (Claude's last `result`, Gemini's closing stats).
+Codex's per-turn counts are summed over the turns in that tail.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 from arbo_mcp.shared.usage_line import BASELINE_USAGE_KEY, LOOP_USAGE_KEY, TokenUsage, read_tokens
 
 UsageReader = Callable[[str], TokenUsage | None]
 """A transcript in, the tokens it reports out (None if it reports none)."""
+
+TRANSCRIPT_TAIL = 4 << 20
+"""The most of an agent run's saved output the host reads back (its end), in bytes."""
+
+
+def read_transcript(path: Path, tail: int = TRANSCRIPT_TAIL) -> str:
+    """The last `tail` bytes of the agent output saved at `path` (the host's own log file), as text."""
+    with open(path, "rb") as log:
+        size = log.seek(0, os.SEEK_END)
+        log.seek(max(0, size - tail))
+        return log.read(tail).decode(errors="replace")
 
 
 def claude_usage(transcript: str) -> TokenUsage | None:
