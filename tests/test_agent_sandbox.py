@@ -16,6 +16,7 @@ from arbo_mcp.host.agents import AgentView, agent_sandbox
 from arbo_mcp.host.agents.agent_view import CONFIG_HOMES, etc_secrets, host_code_paths, writable
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.agents.launch import Launch, agent_env, run_agent, view_for
+from arbo_mcp.host.agents.leftovers import agent_writable, clear_setid_left
 from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.workspace.untrusted import clear_setid
 from tests.conftest import ROOT, processes_with
@@ -563,3 +564,30 @@ def test_what_a_launch_could_write_is_its_workspace_scratch_config_and_named_pat
         scratch=(scratch,),
     )
     assert writable(view) == [layout["run"] / "workspace", scratch, layout["home"] / ".claude", own]
+
+
+def test_setuid_bits_left_anywhere_the_agent_could_write_are_cleared_and_recorded(
+    layout: dict[str, Path], tmp_path: Path
+):
+    workspace = layout["run"] / "workspace"
+    (workspace / "tools").mkdir()
+    (workspace / "tools" / "py").write_bytes(b"\x7fELF")
+    (workspace / "tools" / "py").chmod(0o4755)
+    login = layout["home"] / ".claude" / "helper"
+    login.write_bytes(b"\x7fELF")
+    login.chmod(0o2755)
+    outside = tmp_path / "elsewhere"  # nothing the view showed writable: the host leaves it alone
+    outside.write_bytes(b"")
+    outside.chmod(0o4755)
+    view = AgentView(run_root=layout["run"], workspace=workspace, home=layout["home"], agent="claude")
+    event = clear_setid_left(agent_writable(workspace, view), workspace)
+    assert event is not None
+    assert event.kind == "setid_cleared"
+    assert event.file == "tools/py"
+    assert f"2 path(s) (tools/py, {login})" in event.message
+    assert stat.S_IMODE((workspace / "tools" / "py").stat().st_mode) == 0o755
+    assert stat.S_IMODE(login.stat().st_mode) == 0o755
+    assert outside.stat().st_mode & stat.S_ISUID
+    assert clear_setid_left(agent_writable(workspace, view), workspace) is None  # nothing left: no event
+    # Without a sandbox the host cannot know the agent's reach: it sweeps the workspace.
+    assert agent_writable(workspace, None) == [workspace]

@@ -20,7 +20,7 @@ from mcp.client.streamable_http import streamable_http_client
 from mcp.shared._httpx_utils import create_mcp_http_client
 
 from arbo_mcp.host import agents
-from arbo_mcp.host.agents import ServerSpec, mcp_config, parse_usage
+from arbo_mcp.host.agents import ServerSpec, mcp_config, parse_usage, read_transcript
 from arbo_mcp.shared import TokenUsage
 from tests.conftest import ROOT
 from tests.server_fixtures import structured, wait_for_port
@@ -149,6 +149,19 @@ def test_token_usage_is_read_from_each_agents_own_output():
     )
     assert parse_usage("openai", loop) == TokenUsage(prompt_tokens=4, completion_tokens=5)
     assert parse_usage("claude", "Traceback (most recent call last):\n  boom") is None
+
+
+def test_only_the_end_of_an_agents_output_is_read_back_for_its_tokens(tmp_path: Path):
+    # An agent writes its output without limit: the host reads its end, where the totals are.
+    result = json.dumps({"type": "result", "usage": {"input_tokens": 3, "output_tokens": 2}})
+    log = tmp_path / "round_001.log"
+    end = "\n" + result + "\n[arbo] agent exit status 0\n"
+    log.write_text("x" * 100 + end)
+    tail = read_transcript(log, tail=len(end))
+    assert tail == end
+    assert parse_usage("claude", tail) == TokenUsage(prompt_tokens=3, completion_tokens=2)
+    assert read_transcript(log) == log.read_text()
+    assert len(read_transcript(log, tail=10).encode()) == 10
 
 
 @pytest.mark.mujoco

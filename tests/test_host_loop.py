@@ -221,6 +221,28 @@ def test_a_tampered_mirror_is_restored_and_recorded(tmp_path: Path):
     assert_records_agree(tmp_path / "t")
 
 
+def test_the_task_prompt_comes_from_the_hosts_copy_or_is_rendered_again_never_from_the_workspace(
+    tmp_path: Path,
+):
+    from arbo_mcp.host.creation import create_run, task_prompt
+    from arbo_mcp.host.runconfig import RunConfig
+
+    config = RunConfig(run_id="r", task="reacher", profile="quick", budget=1, max_attempts=1, n_max=1)
+    layout = create_run(tmp_path, config)
+    assert layout.root.stat().st_mode & 0o777 == 0o700
+    rendered = layout.task_prompt.read_text()
+    assert rendered == layout.task_md.read_text()
+    assert rendered.startswith("# Task: reacher")
+    # The agent's copy turned into a FIFO (F5) or a link to the key (F1) is never opened ...
+    layout.task_md.unlink()
+    os.mkfifo(layout.task_md)
+    task = tasks.make("reacher")
+    assert task_prompt(layout, config, task) == rendered
+    # ... nor for a run made before the host kept a copy: its TASK.md is rendered again from the spec.
+    layout.task_prompt.unlink()
+    assert task_prompt(layout, config, task) == rendered
+
+
 @pytest.mark.e2e
 def test_resume_after_sigkill_during_training_equals_an_uninterrupted_run(
     tmp_path: Path, git_agent_run: Path

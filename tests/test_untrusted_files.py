@@ -383,6 +383,33 @@ def test_a_mirror_swapped_for_a_fifo_is_restored_without_blocking(tmp_path: Path
     assert stat.S_IMODE(layout.mirror.stat().st_mode) == 0o444
 
 
+def test_a_mirror_one_line_behind_is_told_apart_from_a_fifo_a_link_or_an_edit_without_blocking(
+    tmp_path: Path,
+):
+    from arbo_mcp.host.integrity import mirror_is_stale_prefix
+    from tests.test_observation_log import observation
+
+    layout = RunLayout(tmp_path)
+    layout.host.mkdir()
+    log = ObservationLog(layout.observations)
+    log.append(observation(1))
+    log.mirror_to(layout.mirror)
+    one_line = layout.mirror.read_bytes()
+    log.append(observation(2))
+    assert mirror_is_stale_prefix(log, layout)  # what a crash between the append and the mirror leaves
+
+    layout.mirror.unlink()
+    os.mkfifo(layout.mirror)
+    assert bounded(lambda: mirror_is_stale_prefix(log, layout)) is False
+    layout.mirror.unlink()
+    (tmp_path / "copy").write_bytes(one_line)
+    layout.mirror.symlink_to(tmp_path / "copy")
+    assert mirror_is_stale_prefix(log, layout) is False
+    layout.mirror.unlink()
+    layout.mirror.write_bytes(b"#" + one_line[1:])
+    assert mirror_is_stale_prefix(log, layout) is False
+
+
 def test_remove_special_removes_links_fifos_sockets_and_devices_and_follows_none(ground: Path):
     (ground / "notes" / "keep.txt").write_text("kept")
     (ground / "notes" / "link").symlink_to(secret(ground))
