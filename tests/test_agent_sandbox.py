@@ -239,7 +239,7 @@ def test_arbo_run_says_how_agents_are_isolated_and_records_it(tmp_path: Path):
     if agent_sandbox.probe().isolation == "bwrap":
         safe = arbo_run(*common, "--agent", "command:true", "--runs-dir", str(tmp_path), "--run-id", "safe")
         assert safe.returncode == 0, safe.stderr
-        assert "agent sandbox: bwrap" in safe.stderr
+        assert "agent sandbox: bwrap (each agent run sees the workspace, a fresh, empty HOME," in safe.stderr
         assert 'isolation = "bwrap"' in (tmp_path / "safe" / "run.toml").read_text()
 
 
@@ -250,9 +250,13 @@ def test_arbo_serve_runs_the_server_where_the_runs_host_folder_does_not_exist(tm
     run = build_run(tmp_path / "run")
     (run.root / "host").mkdir(exist_ok=True)
     (run.root / "host" / "key").write_text("secret\n")
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text("ray token\n")
+    env = {**os.environ, "HOME": str(home), "ARBO_HOST_SECRET": "s3cr3t", "ARBO_MCP_TOKEN": "t0ken"}
     server = subprocess.Popen(
         [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run.root)],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
         # The server's own command line: `python -m arbo_mcp.server.cli [variant flags] --run ROOT`.
@@ -270,6 +274,17 @@ def test_arbo_serve_runs_the_server_where_the_runs_host_folder_does_not_exist(tm
         view = Path(f"/proc/{inner[0]}/root")
         assert (view / str(run.root).lstrip("/") / "workspace" / "env.py").exists()
         assert not (view / str(run.root).lstrip("/") / "host").exists()
+        # Of the user's environment, the basics and the token's variable: no other secret of the host's.
+        environ = dict(
+            entry.split("=", 1)
+            for entry in Path(f"/proc/{inner[0]}/environ").read_text().split("\0")
+            if entry
+        )
+        assert "ARBO_HOST_SECRET" not in environ
+        assert environ["ARBO_MCP_TOKEN"] == "t0ken"
+        assert environ["PATH"] == os.environ["PATH"]
+        assert environ["HOME"] == str(home)
+        assert list((view / str(home).lstrip("/")).iterdir()) == []  # a fresh HOME, empty
     finally:
         server.kill()
         server.wait(timeout=10)

@@ -16,6 +16,7 @@ from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
 from arbo_mcp.cli.summary import extract_command, incumbent_line, summary_table, tokens_line
 from arbo_mcp.host import agents
 from arbo_mcp.host.agents import agent_sandbox
+from arbo_mcp.host.agents.agent_view import describe
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.budget_warning import never_exploits
 from arbo_mcp.host.errors import HostError
@@ -208,9 +209,7 @@ def _isolation_line(config: RunConfig) -> str:
             "user); `arbo serve` runs the server in the sandbox, away from host/"
         )
     if config.isolation == "bwrap":
-        return (
-            "agent sandbox: bwrap (each agent run sees the workspace, its HOME and the network; never host/)"
-        )
+        return f"agent sandbox: bwrap (each agent run sees {describe(config.agent, config.agent_env)})"
     why = agent_sandbox.probe().reason or "--agent-sandbox none was given"
     risk = (
         "it has a shell and could read or forge the run's results (--unsafe-agent)"

@@ -1,7 +1,8 @@
 """`arbo serve` (the MCP server alone, for persistent agents) and `arbo mcp-config` (client snippets).
 
 `arbo serve` runs the server in the agent sandbox: it sees the run's workspace and nothing else of the
-run (it never needed `host/`). The stdio entries `arbo mcp-config` prints start the server the same way.
+run (it never needed `host/`), a fresh empty HOME, and of your environment only what any program needs
+and the token's variable. The stdio entries `arbo mcp-config` prints start the server the same way.
 """
 
 from __future__ import annotations
@@ -12,7 +13,15 @@ from pathlib import Path
 import click
 
 from arbo_mcp.cli.run_dir import RunDir
-from arbo_mcp.host.agents import CONFIG_CLIENTS, TOKEN_ENV, AgentView, ServerSpec, agent_sandbox, mcp_config
+from arbo_mcp.host.agents import (
+    CONFIG_CLIENTS,
+    TOKEN_ENV,
+    AgentView,
+    ServerSpec,
+    agent_env,
+    agent_sandbox,
+    mcp_config,
+)
 from arbo_mcp.workspace import RunLayout
 from arbo_mcp.workspace.variants import Variant, VariantError, read_variant
 
@@ -66,15 +75,19 @@ def serve(
         found = agent_sandbox.resolve(choice)
     except agent_sandbox.SandboxError as exc:
         raise click.BadParameter(str(exc), param_hint="--sandbox") from None
+    # What any program needs and the token's variable; nothing else of your environment.
+    env = agent_env(dict(os.environ), [TOKEN_ENV], {})
     if found.isolation == "bwrap":
         workspace = root / "workspace"
-        argv = agent_sandbox.wrap(argv, AgentView(run_root=root, workspace=workspace), cwd=workspace)
+        home = Path(env["HOME"]) if os.path.isabs(env.get("HOME", "")) else None  # fresh and empty
+        view = AgentView(run_root=root, workspace=workspace, home=home)
+        argv = agent_sandbox.wrap(argv, view, cwd=workspace)
     else:
         click.echo(
             f"arbo serve: no sandbox ({found.reason}): the server runs with your access to host/", err=True
         )
     # The server starts in a fresh interpreter: nothing the `arbo` command imported comes with it.
-    os.execv(argv[0], argv)
+    os.execve(argv[0], argv, env)
 
 
 @click.command("mcp-config")

@@ -131,6 +131,23 @@ def writable(view: AgentView) -> list[Path]:
     return [p for p in _distinct(found) if p.exists()]
 
 
+def describe(agent: str, named: Iterable[str] = ()) -> str:
+    """What a sandboxed run of `agent` sees, in words, for the user (`arbo run` prints it at start):
+    its `CONFIG_HOMES` entries and the `--agent-env` variables `named`, whose paths it is shown."""
+    config = CONFIG_HOMES.get(agent, ())
+    home = (
+        f"a fresh HOME holding only {' and '.join(f'~/{name}' for name in config)}"
+        if config
+        else "a fresh, empty HOME"
+    )
+    variables = [f"${name}" for name in named]
+    own = f", what {' and '.join(variables)} point to" if variables else ""
+    return (
+        f"the workspace, {home}{own}, the system and the code read-only, and the network; never host/, "
+        "another run or the rest of your HOME"
+    )
+
+
 def system_mounts(etc: Path = Path("/etc")) -> list[Mount]:
     """Step 1: the system folders, `/etc` without its secrets, and the files `/etc`'s links point to
     (and, after them in a view, /dev and /proc)."""
