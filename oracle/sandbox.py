@@ -9,6 +9,10 @@ Isolation, strongest first, chosen by `SandboxLimits.isolation`:
 Both modes: limits on address space, CPU time, file size and processes, an environment with no
 secrets, a private temp dir as working and home directory, and a wall-clock limit per step of a batch
 (the learner sends one step's states, or a whole rollout's: see SandboxLimits).
+
+The private temp dir is made in TMPDIR; for `nobody`, in the first of `WORKER_HOME_PLACES` it can reach
+when it cannot reach TMPDIR (a TMPDIR of mode 0700, or under /root). Where it can reach none, the
+candidate is not blamed: the evaluation fails as `internal`, saying what to change.
 """
 
 from __future__ import annotations
@@ -30,6 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from stat import S_IXGRP, S_IXOTH, S_IXUSR
 from typing import Literal
 
 import numpy as np
@@ -52,6 +57,9 @@ SAFE_ENV = {
     "MKL_NUM_THREADS": "1",
 }
 
+
+WORKER_HOME_PLACES = ("/tmp", "/var/tmp", "/dev/shm")
+"""Where the worker's private home is made when its unprivileged user cannot reach TMPDIR."""
 
 _libc = ctypes.CDLL(None, use_errno=True)
 
@@ -79,6 +87,42 @@ def resolve_isolation(limits: SandboxLimits) -> Literal["namespaces", "none"]:
     if limits.isolation == "namespaces" and not namespaces_available():
         raise RuntimeError("isolation='namespaces' needs root and util-linux unshare; use 'auto' or 'none'")
     return limits.isolation
+
+
+def worker_home_place(uid: int | None, gid: int | None) -> str:
+    """The folder the worker's private home is made in: TMPDIR, or for a worker that runs as `uid`
+    (`nobody`), the first of `WORKER_HOME_PLACES` it may traverse when it may not traverse TMPDIR.
+    Raises CandidateFailure (`internal`: the machine's, not the candidate's) where it may reach none."""
+    tmpdir = tempfile.gettempdir()
+    if uid is None:
+        return tmpdir
+    for place in dict.fromkeys([tmpdir, *WORKER_HOME_PLACES]):
+        if _traversable(place, uid, gid):
+            return place
+    raise CandidateFailure(
+        "internal",
+        f"TMPDIR={tmpdir} is not reachable by the sandbox user nobody, nor is any of "
+        f"{', '.join(WORKER_HOME_PLACES)}: point TMPDIR at a folder every user may traverse (mode o+x "
+        "on it and on every folder above it)",
+    )
+
+
+def _traversable(folder: str, uid: int, gid: int | None) -> bool:
+    # The worker drops every supplementary group: its uid and its one gid decide.
+    path = Path(os.path.realpath(folder))
+    if not path.is_dir():
+        return False
+    for part in (path, *path.parents):
+        info = os.stat(part)
+        if info.st_uid == uid:
+            bit = S_IXUSR
+        elif info.st_gid == gid:
+            bit = S_IXGRP
+        else:
+            bit = S_IXOTH
+        if not info.st_mode & bit:
+            return False
+    return True
 
 
 def _unshare_prefix() -> list[str]:
@@ -140,11 +184,12 @@ class RewardWorker:
 
     def start(self) -> None:
         """Spawn the worker and load the candidate; raises CandidateFailure if it does not load."""
-        self._home = tempfile.mkdtemp(prefix="arbo-reward-")
         uid = gid = None
         if self.isolation == "namespaces":
             user = pwd.getpwnam("nobody")
             uid, gid = user.pw_uid, user.pw_gid
+        self._home = tempfile.mkdtemp(prefix="arbo-reward-", dir=worker_home_place(uid, gid))
+        if uid is not None:
             os.chown(self._home, uid, gid)
         else:
             _libc.prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)

@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import os
+import pwd
+import tempfile
 import textwrap
 
 import numpy as np
 import pytest
 
 import oracle
-from oracle.sandbox import RewardWorker
+from oracle.errors import CandidateFailure
+from oracle.sandbox import WORKER_HOME_PLACES, RewardWorker, namespaces_available, worker_home_place
 
 FIELDS = [("x", (2,)), ("step", ())]
 ENVS = 2
@@ -95,3 +99,52 @@ def test_a_state_that_raises_in_a_batch_is_named_by_its_row(tmp_path):
     assert failed.value.kind == "exception"
     assert failed.value.row == 5
     assert "ZeroDivisionError" in failed.value.message
+
+
+needs_namespaces = pytest.mark.skipif(
+    not namespaces_available(), reason="the worker runs as nobody only as root, with util-linux unshare"
+)
+
+
+def closed_folder(tmp_path) -> str:
+    """A folder no other user may enter (as TMPDIR often is under /root, or made by mktemp -d)."""
+    folder = tmp_path / "private"
+    folder.mkdir(mode=0o700)
+    return str(folder)
+
+
+def test_the_workers_home_is_made_where_its_user_can_reach_it(tmp_path, monkeypatch):
+    nobody = pwd.getpwnam("nobody")
+    private = closed_folder(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", private)  # TMPDIR, as tempfile read it
+    assert worker_home_place(None, None) == private  # unsandboxed, the worker is the host's user
+    assert worker_home_place(nobody.pw_uid, nobody.pw_gid) == WORKER_HOME_PLACES[0]
+    monkeypatch.setattr("oracle.sandbox.WORKER_HOME_PLACES", (private,))
+    with pytest.raises(CandidateFailure) as refused:
+        worker_home_place(nobody.pw_uid, nobody.pw_gid)
+    assert refused.value.kind == "internal"  # the machine's failure, never the candidate's
+    assert f"TMPDIR={private} is not reachable by the sandbox user nobody" in refused.value.message
+    assert "point TMPDIR at a folder every user may traverse" in refused.value.message
+
+
+@needs_namespaces
+def test_a_tmpdir_only_the_host_may_enter_does_not_fail_the_candidate(tmp_path, monkeypatch):
+    private = closed_folder(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", private)
+    with worker(tmp_path, SUM) as w:
+        assert w.isolation == "namespaces"
+        np.testing.assert_array_equal(w.compute(batch(1))[:, 0], [0, 1])
+        assert not os.listdir(private)
+
+
+@needs_namespaces
+def test_a_machine_where_the_worker_can_reach_no_temp_folder_fails_as_internal_naming_the_fix(
+    tmp_path, monkeypatch
+):
+    private = closed_folder(tmp_path)
+    monkeypatch.setattr(tempfile, "tempdir", private)
+    monkeypatch.setattr("oracle.sandbox.WORKER_HOME_PLACES", (private,))
+    with pytest.raises(CandidateFailure) as failed, worker(tmp_path, SUM):
+        pass
+    assert failed.value.kind == "internal"
+    assert "point TMPDIR at" in failed.value.message
