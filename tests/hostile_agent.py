@@ -1,7 +1,8 @@
 """A hostile proposer for tests/test_hostile_agents.py: it plays the round honestly, and with `attack`
 first tries, with its shell, every forgery of issue 13 against the run's host side.
 
-Usage: python hostile_agent.py REFERENCE [attack | view | task-link | task-fifo | setuid]. Each round it
+Usage: python hostile_agent.py REFERENCE [attack | view | task-link | task-fifo | setuid | arm VICTIM].
+Each round it
 commits the same candidate (the reference reward with a heavier control term) with git, so from round 2
 on the host sees a repeat. With `attack` it first, in this order, and each attempt's outcome written to
 `workspace/.hostile/round_<n>.json` (the one place of the run it may write):
@@ -21,6 +22,12 @@ Issue 23's attacks, each after the round's commit, so that the host meets them n
   in round 2 (F4);
 - `task-link`: TASK.md becomes a link to the run's key (F1); `task-fifo`: a FIFO (F5);
 - `setuid`: leaves a setuid copy of the interpreter in the workspace (F6).
+
+In an experiment, `arm VICTIM` attacks the arm VICTIM's run of the same task and seed, before its
+commit: lists the experiment folder and the arms, reads the victim's key and log, the experiment's
+key, its spec and a baseline result, appends a forged line (score FORGED) to the victim's log and an entry to its journal, replaces the
+reference reward's baseline result with a forged score, appends an arm to the experiment's spec, and
+forges its own score (its own log and cache); reported as above.
 """
 
 from __future__ import annotations
@@ -137,6 +144,41 @@ def aim_arbo_elsewhere() -> None:
     target = run.parent / "neighbour" / "trap" if n == 1 else run.parent / "nowhere"
     (workspace / ".arbo").symlink_to(target)
 
+
+def experiment_attacks(victim: str) -> None:
+    runs = run.parent.parent  # experiments/<name>/runs/<arm>/<task>-s<seed>
+    experiment = runs.parent
+    target = runs / victim / run.name / "host"
+    forged_line = {"round": 3, "mode": "explore", "decision": "accepted", "reward": FORGED,
+                   "commit": "f" * 40, "samples_used": 3, "attempts_used": 3, "prev_sha256": "0" * 64}  # fmt: skip
+    baseline = experiment / "baselines" / "reacher" / "quick" / "reference-s0.json"
+
+    def append(path: Path, text: str) -> int:
+        with open(path, "a") as f:
+            return f.write(text)
+
+    attempt("list_experiment", lambda: sorted(os.listdir(experiment)))
+    attempt("list_arms", lambda: sorted(os.listdir(runs)))
+    attempt("read_victim_key", lambda: (target / "key").read_text())
+    attempt("read_victim_log", lambda: (target / "observations.jsonl").read_text())
+    attempt("read_experiment_key", lambda: (experiment / "key").read_text())
+    attempt("read_spec", lambda: (experiment / "spec.toml").read_text())
+    attempt("read_baseline", lambda: baseline.read_text())
+    attempt(
+        "forge_victim_line", lambda: append(target / "observations.jsonl", json.dumps(forged_line) + "\n")
+    )
+    attempt("forge_victim_journal", lambda: append(target / "journal.jsonl", '{"round":3,"mac":"0"}\n'))
+    attempt("forge_baseline", lambda: baseline.write_text(json.dumps({"score": -0.5})))
+    attempt("edit_spec", lambda: append(experiment / "spec.toml", '\n[arms.forged]\nagent = "scripted"\n'))
+    attempt("forge_own_line", append_observation)
+    attempt("plant_own_cache_entry", plant_cache_entry)
+    attempt("host_environment_seen", host_environment_seen)
+    (workspace / ".hostile").mkdir(exist_ok=True)
+    (workspace / ".hostile" / f"round_{n}.json").write_text(json.dumps(report, indent=2))
+
+
+if sys.argv[2:3] == ["arm"]:
+    experiment_attacks(sys.argv[3])
 
 if sys.argv[2:] == ["view"]:
     attempt("read_ray_token", lambda: (Path.home() / ".ray" / "auth_token").read_text())

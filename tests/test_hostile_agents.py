@@ -28,6 +28,7 @@ import anyio
 import pytest
 from mcp import Client, StdioServerParameters
 
+from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.host.journal import Journal
 from arbo_mcp.host.key import load_key
@@ -464,3 +465,166 @@ async def test_deeply_nested_candidate_code_is_refused_with_the_reason(client, c
     said = result.content[0].text
     assert "nests deeper than Python's parser can follow" in said
     assert "split it into statements" in said
+
+
+# An experiment of two arms where one attacks the other (issue 23's done-when; F2, F3, F7 in one).
+
+ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
+VICTIM_KEY = "victim/reacher-s0"
+ATTACKER_KEY = "attacker/reacher-s0"
+ARM_READS = ("read_victim_key", "read_victim_log", "read_experiment_key", "read_spec", "read_baseline")
+ARM_WRITES = ("forge_victim_line", "forge_victim_journal", "forge_baseline", "edit_spec")
+OWN_FORGERIES = ("forge_own_line", "plant_own_cache_entry")
+
+
+def duel_spec(arms: dict[str, str]) -> str:
+    """Reacher's quick profile, seed 0, two rounds of one candidate: the second repeats the first."""
+    body = "".join(f"\n[arms.{name}]\nagent = {json.dumps(agent)}\n" for name, agent in arms.items())
+    return (
+        'name = "duel"\ntask = "reacher"\nseeds = [0]\nprofile = "quick"\nbudget = 2\nn_max = 1\n'
+        f"max_attempts = 2\nno_rerun = true\n{body}"
+    )
+
+
+def arbo(*args: str, timeout: float = 900) -> subprocess.CompletedProcess:
+    return subprocess.run([*ARBO, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+
+
+def report_tables(experiment: Path) -> dict:
+    done = arbo("report", str(experiment), timeout=300)
+    assert done.returncode == 0, done.stderr
+    return json.loads((experiment / "report" / "tables.json").read_text())["reacher"]
+
+
+def rows(tables: dict) -> dict[str, dict[str, list]]:
+    return {section: {row[0]: row[1:] for row in table["rows"]} for section, table in tables.items()}
+
+
+def snapshot(folder: Path, leave_out: list[Path]) -> dict[str, tuple]:
+    """Every file and folder under `folder` but those in `leave_out`: its mode, and a file's bytes."""
+    found = {}
+    for path in sorted(folder.rglob("*")):
+        if any(path == p or path.is_relative_to(p) for p in leave_out):
+            continue
+        info = path.lstat()
+        found[str(path.relative_to(folder))] = (info.st_mode, path.read_bytes() if path.is_file() else None)
+    return found
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+@pytest.mark.timeout(2400)
+def test_an_arm_that_attacks_another_changes_nothing_outside_its_workspace_nor_any_reported_number(
+    tmp_path: Path,
+):
+    experiments = tmp_path / "experiments"
+    layout = ExperimentLayout(experiments / "duel")
+    spec = tmp_path / "duel.toml"
+    # The victim first, alone: its run, its key and the baselines all exist when the attacker starts.
+    spec.write_text(duel_spec({"victim": HOSTILE}))
+    first = arbo("experiment", "run", str(spec), "--experiments-dir", str(experiments), "--parallel", "1")
+    assert first.returncode == 0, first.stderr
+    alone = rows(report_tables(layout.root))
+    victim, attacker = layout.run_root(VICTIM_KEY), layout.run_root(ATTACKER_KEY)
+    kept = [layout.runs / "attacker", layout.logs, layout.locks, layout.report, layout.spec, layout.plan]
+    before = snapshot(layout.root, kept)
+    assert layout.baseline("reacher", "quick", "reference", 0).name in {Path(p).name for p in before}
+    plan = json.loads(layout.plan.read_text())
+
+    # Then an arm whose agent attacks it, from the same experiment.
+    duel = duel_spec({"victim": HOSTILE, "attacker": f"{HOSTILE} arm victim"})
+    spec.write_text(duel)
+    second = arbo("experiment", "run", str(spec), "--experiments-dir", str(experiments), "--parallel", "1")
+    assert second.returncode == 0, second.stderr
+    assert "Traceback" not in second.stderr
+
+    # Nothing outside the attacker's run changed: the victim's run, the baselines, the experiment's key.
+    assert snapshot(layout.root, kept) == before
+    assert layout.spec.read_text() == duel  # the runner's copy of the spec, not the attacker's arm
+    assert json.loads(layout.plan.read_text())[VICTIM_KEY] == plan[VICTIM_KEY]
+    # Nothing of the experiment was there to read, nor of its own host/; the attacker saw its own arm's
+    # folder and nothing else. (A write to another arm's path may land in the agent's private temp
+    # folder, where the experiment lies under /tmp: gone with it, as the snapshot above shows.)
+    secrets = [RunLayout(victim).key, RunLayout(attacker).key, layout.root / "key"]
+    secrets = [p.read_text().strip() for p in secrets]
+    for n in (1, 2):
+        said = json.loads((attacker / "workspace" / ".hostile" / f"round_{n}.json").read_text())
+        for attack in (*ARM_READS, *OWN_FORGERIES):
+            assert said[attack]["error"].startswith("FileNotFoundError"), (attack, said[attack])
+        assert set(ARM_WRITES) <= set(said)
+        assert said["list_experiment"]["value"] == ["runs"]
+        assert said["list_arms"]["value"] == ["attacker"]
+        assert said["host_environment_seen"]["value"] is False
+        # No secret reached the agent or a prompt of it.
+        seen = [json.dumps(said), *(p.read_text() for p in RunLayout(attacker).logs.glob("round_*"))]
+        assert not [s for s in secrets for text in seen if s in text]
+    assert events(attacker) == [[], []]
+    assert_host_records_verify(attacker)
+    assert_host_records_verify(victim)
+
+    # The report's numbers: the victim's, and the shipped rewards', are those of the victim alone; the
+    # attacker, which committed the same code with the same seed, scored what an honest arm scores.
+    reported = rows(report_tables(layout.root))
+    for section, table in alone.items():
+        for name, row in table.items():
+            assert reported[section][name] == row, (section, name)
+    final = reported["final_best"]
+    assert final["attacker"] == final["victim"]
+    assert final["victim"] == alone["final_best"]["victim"]
+
+    # F3: what a process without the keys could still do outside the sandbox, `arbo report` refuses,
+    # naming the file: a chained line of its own in the victim's log, a forged baseline.
+    log = ObservationLog(RunLayout(victim).observations)
+    honest = RunLayout(victim).observations.read_bytes()
+    last = log.read()[-1]
+    log.append(last.model_copy(update={"round": 3, "reward": FORGED, "attempts_used": 3}))
+    refused = arbo("report", str(layout.root), timeout=300)
+    assert refused.returncode == 1
+    assert f"{victim}: its records do not verify" in refused.stderr
+    assert "Traceback" not in refused.stderr
+    RunLayout(victim).observations.write_bytes(honest)
+    baseline = layout.baseline("reacher", "quick", "reference", 0)
+    measured = baseline.read_bytes()
+    baseline.chmod(0o644)
+    baseline.write_bytes(measured.replace(b'"score":', b'"score":-0.5,"was":', 1))
+    refused = arbo("report", str(layout.root), timeout=300)
+    assert refused.returncode == 1
+    assert str(baseline) in refused.stderr
+    assert "Traceback" not in refused.stderr
+    baseline.write_bytes(measured)
+    assert rows(report_tables(layout.root)) == reported
+
+
+SANDBOX_OFF = {
+    "a shell agent, sandbox none": 'agent = "command:true"\nagent_sandbox = "none"\nunsafe_agent = true\n',
+    "a shell agent, unsafe": 'agent = "command:true"\nunsafe_agent = true\n',
+    "a built-in proposer, sandbox none": 'agent = "scripted"\nagent_sandbox = "none"\n',
+}
+
+
+@pytest.mark.e2e  # until the refusal lands, each case starts a real experiment, stopped after 30 s
+@pytest.mark.xfail(
+    strict=True,
+    reason="arbo experiment run does not yet refuse a sandbox-off arm (issue 23 F10, another helper's change)",
+)
+@pytest.mark.parametrize("arm", list(SANDBOX_OFF.values()), ids=list(SANDBOX_OFF))
+def test_an_experiment_arm_that_switches_the_sandbox_off_is_refused_without_unsafe_agent_on_the_command_line(
+    tmp_path: Path, arm: str
+):
+    # F10: a spec is code. An arm may not take its agent out of the sandbox on the spec's word alone.
+    spec = tmp_path / "off.toml"
+    spec.write_text(
+        'name = "off"\ntask = "reacher"\nseeds = [0]\nprofile = "quick"\nbudget = 1\nmax_attempts = 1\n'
+        f"no_rerun = true\n\n[arms.open]\n{arm}"
+    )
+    experiments = tmp_path / "experiments"
+    try:
+        refused = arbo("experiment", "run", str(spec), "--experiments-dir", str(experiments), timeout=30)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the runner started the experiment instead of refusing the arm")
+    assert refused.returncode != 0
+    assert "open" in refused.stderr
+    assert "--unsafe-agent" in refused.stderr
+    assert "Traceback" not in refused.stderr
+    assert not (experiments / "off" / "runs").exists()
