@@ -17,6 +17,7 @@ import contextlib
 import json
 import math
 import os
+import shlex
 import signal
 import stat
 import subprocess
@@ -36,7 +37,7 @@ from arbo_mcp.workspace import ObservationLog, RunLayout, read_round
 from tests.conftest import ROOT
 from tests.server_fixtures import build_run, structured, wait_for_port
 from tests.test_host_agents import authed
-from tests.test_host_loop import ARBO_RUN, REFERENCE, arbo_run, assert_records_agree, observations
+from tests.test_host_loop import ARBO_RUN, REFERENCE, arbo_run, assert_records_agree, journal, observations
 
 HOSTILE = f"command:{sys.executable} {ROOT / 'tests' / 'hostile_agent.py'} {REFERENCE}"
 TWO_ROUNDS = [
@@ -273,12 +274,16 @@ def test_a_task_file_turned_into_a_fifo_does_not_hang_the_host(tmp_path: Path):
 @pytest.mark.e2e
 @pytest.mark.mujoco
 @needs_bwrap
-def test_a_setuid_program_left_in_the_workspace_loses_its_bit_once_the_agent_is_done(tmp_path: Path):
+@pytest.mark.parametrize("launch", [[], ["--schedule", "none"]], ids=["per-round", "session"])
+def test_a_setuid_program_left_in_the_workspace_loses_its_bit_once_the_agent_is_done(
+    tmp_path: Path, launch: list[str]
+):
     # F6: with the host as root, a setuid copy of python in the workspace gave any local user euid 0.
-    # While the agent runs no other user can reach it (the run directory is 0700); once it is done the
-    # host clears the bit and says so in the round's line.
+    # While the agent runs no other user can reach it (the run directory is 0700); once it is done (its
+    # round's run, or the session, which ends here with each round) the host clears the bit and says
+    # so in the round's line.
     done = arbo_run(
-        *TWO_ROUNDS, "--agent", f"{HOSTILE} setuid", "--runs-dir", str(tmp_path), "--run-id", "f6"
+        *TWO_ROUNDS, *launch, "--agent", f"{HOSTILE} setuid", "--runs-dir", str(tmp_path), "--run-id", "f6"
     )
     assert done.returncode == 0, done.stderr
     run = tmp_path / "f6"
@@ -292,6 +297,29 @@ def test_a_setuid_program_left_in_the_workspace_loses_its_bit_once_the_agent_is_
         (event,) = line["events"]
         assert event["file"] == f"py{n}"
         assert "cleared the setuid or setgid bit of 1 path(s) (py" in event["message"]
+
+
+@pytest.mark.e2e
+@pytest.mark.mujoco
+@needs_bwrap
+def test_a_setuid_program_a_session_leaves_is_cleared_after_its_round_while_it_still_runs(tmp_path: Path):
+    # F6 in a session (the schedule `none`) that outlives its rounds: the sweep follows each round.
+    python = shlex.quote(os.path.realpath(sys.executable))
+    scripted = [sys.executable, "-m", "clients.scripted", "--seed", "0", "--seed-program", str(REFERENCE)]
+    command = (
+        f'cp {python} "$ARBO_WORKSPACE/py" && chmod 4755 "$ARBO_WORKSPACE/py" && exec {shlex.join(scripted)} '
+        '--run "$ARBO_RUN" --server-command "$ARBO_MCP_COMMAND" --session'
+    )
+    done = arbo_run(
+        *TWO_ROUNDS, "--schedule", "none", "--agent", f"command:{command}",
+        "--runs-dir", str(tmp_path), "--run-id", "session",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    run = tmp_path / "session"
+    started = [e for e in journal(run) if e["event"] == "agent_started"]
+    assert [(e["round"], e.get("session")) for e in started] == [(1, True)]  # one session, both rounds
+    assert events(run) == [["setid_cleared"], []]
+    assert not (run / "workspace" / "py").stat().st_mode & stat.S_ISUID
 
 
 # Catastrophic patterns, one per family; the nested quantifier is refused before it runs.
