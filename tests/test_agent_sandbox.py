@@ -604,5 +604,15 @@ def test_setuid_bits_left_anywhere_the_agent_could_write_are_cleared_and_recorde
     assert stat.S_IMODE(login.stat().st_mode) == 0o755
     assert outside.stat().st_mode & stat.S_ISUID
     assert clear_setid_left(agent_writable(workspace, view), workspace) is None  # nothing left: no event
-    # Without a sandbox the host cannot know the agent's reach: it sweeps the workspace.
+    # A launch's own folder that outlives it (a baseline's state, in the run directory) is swept too.
+    state = layout["run"] / "proposer"
+    state.mkdir()
+    (state / "tree.json").write_bytes(b"{}")
+    (state / "tree.json").chmod(0o4644)
+    event = clear_setid_left(agent_writable(workspace, view, (state,)), workspace)
+    assert event is not None
+    assert event.file is None  # outside the workspace: named by its whole path
+    assert str(state / "tree.json") in event.message
+    # Without a sandbox the host cannot know the agent's reach: it sweeps the workspace and those folders.
     assert agent_writable(workspace, None) == [workspace]
+    assert agent_writable(workspace, None, (state,)) == [workspace, state]

@@ -94,7 +94,9 @@ class Proposer:
                 return False
         log_file = self._log_file(n)
         usage = self.kind.usage(read_transcript(log_file)) if log_file.exists() else None
-        self._clear_setid(n, self._view(self._env(n)))
+        # The launch that committed is gone with the crash: its scratch folders (a baseline's state in
+        # the run directory) are swept with the whole run directory.
+        self._clear_setid(n, self._view(self._env(n)), (self.layout.root,))
         self.record(AgentDone(round=n, returncode=None, timed_out=False, resumed=True, tokens=usage))
         return True
 
@@ -141,9 +143,10 @@ class Proposer:
     def _env(self, n: int) -> dict[str, str]:
         return agent_env(dict(os.environ), self._passed_variables(), self._run_variables(n))
 
-    def _clear_setid(self, n: int, view: AgentView | None) -> None:
+    def _clear_setid(self, n: int, view: AgentView | None, scratch: tuple[Path, ...] = ()) -> None:
         # Whatever the agent could write, swept for setuid and setgid bits once it is done (leftovers.py).
-        event = clear_setid_left(agent_writable(self.layout.workspace, view), self.layout.workspace)
+        paths = agent_writable(self.layout.workspace, view, scratch)
+        event = clear_setid_left(paths, self.layout.workspace)
         if event is not None:
             self.record(HostEventRecorded(round=n, host_event=event))
 
@@ -166,6 +169,7 @@ class Proposer:
         # The agent's config files go to a folder of the round's own, outside host/ (which the agent
         # never sees), removed when the round's agent run ends.
         scratch = Path(tempfile.mkdtemp(prefix=f"arbo-agent-{self.config.run_id}-r{n:03d}-"))
+        launch: Launch | None = None
         view: AgentView | None = None
         try:
             launch, env, view = self.launch_of(n, prompt, scratch)
@@ -180,11 +184,12 @@ class Proposer:
                 on_start=lambda pid: self.record(AgentStarted(round=n, pgid=pid)),
             )
             usage = self.kind.usage(read_transcript(log_file))
-            self._clear_setid(n, view)  # its scratch folder is removed below
+            self._clear_setid(n, view, launch.scratch)
             return AgentOutcome(outcome.returncode, outcome.timed_out, outcome.seconds, usage)
         except BaseException:
             # The host stops (Ctrl-C, an error): nothing the agent left keeps its bits meanwhile.
-            clear_setid_left(agent_writable(self.layout.workspace, view), self.layout.workspace)
+            own = () if launch is None else launch.scratch
+            clear_setid_left(agent_writable(self.layout.workspace, view, own), self.layout.workspace)
             raise
         finally:
             shutil.rmtree(scratch, ignore_errors=True)

@@ -5,8 +5,8 @@ leaves in the workspace with mode 4755 would give any local user who reaches it 
 sandbox. Inside the sandbox every mount is `nosuid`; outside, the run directory is its owner's alone
 (0700, creation.py), and once the agent is done the host clears every setuid and setgid bit it could
 have set: the workspace, its scratch folders, its CLI's config entries and the `--agent-env` paths
-(`agent_view.writable`), or the workspace alone for an agent run without a sandbox, whose reach the
-host cannot know. The sweep follows no link and changes no file's content
+(`agent_view.writable`), or for an agent run without a sandbox, whose reach the host cannot know, the
+workspace and the launch's scratch folders alone. The sweep follows no link and changes no file's content
 (`workspace/untrusted.py` `clear_setid`).
 
 When: after each round's agent run, after each round a session proposed, and when the session ends.
@@ -29,9 +29,11 @@ SHOWN = 5
 
 def agent_writable(workspace: Path, view: AgentView | None, scratch: Sequence[Path] = ()) -> list[Path]:
     """What an agent run could write that outlives it: with a sandbox, what `view` (and the launch's
-    `scratch` folders) showed writable; without one, the workspace."""
+    `scratch` folders) showed writable; without one, the workspace and the scratch folders."""
     if view is None:
-        return [Path(os.path.realpath(workspace))]
+        return list(
+            dict.fromkeys(Path(os.path.realpath(p)) for p in (workspace, *scratch) if os.path.exists(p))
+        )
     return writable(dataclasses.replace(view, scratch=(*view.scratch, *scratch)))
 
 
