@@ -16,6 +16,7 @@ from arbo_mcp.host.agents import AgentView, agent_sandbox
 from arbo_mcp.host.agents.agent_view import CONFIG_HOMES, etc_secrets, host_code_paths, writable
 from arbo_mcp.host.agents.kinds import refusal_without_sandbox, shell_capable
 from arbo_mcp.host.agents.launch import Launch, agent_env, run_agent, view_for
+from arbo_mcp.host.agents.leftovers import agent_writable, clear_setid_left
 from arbo_mcp.host.runconfig import RunConfig
 from arbo_mcp.workspace.untrusted import clear_setid
 from tests.conftest import ROOT, processes_with
@@ -238,7 +239,7 @@ def test_arbo_run_says_how_agents_are_isolated_and_records_it(tmp_path: Path):
     if agent_sandbox.probe().isolation == "bwrap":
         safe = arbo_run(*common, "--agent", "command:true", "--runs-dir", str(tmp_path), "--run-id", "safe")
         assert safe.returncode == 0, safe.stderr
-        assert "agent sandbox: bwrap" in safe.stderr
+        assert "agent sandbox: bwrap (each agent run sees the workspace, a fresh, empty HOME," in safe.stderr
         assert 'isolation = "bwrap"' in (tmp_path / "safe" / "run.toml").read_text()
 
 
@@ -249,9 +250,13 @@ def test_arbo_serve_runs_the_server_where_the_runs_host_folder_does_not_exist(tm
     run = build_run(tmp_path / "run")
     (run.root / "host").mkdir(exist_ok=True)
     (run.root / "host" / "key").write_text("secret\n")
+    home = tmp_path / "home"
+    (home / ".ray").mkdir(parents=True)
+    (home / ".ray" / "auth_token").write_text("ray token\n")
+    env = {**os.environ, "HOME": str(home), "ARBO_HOST_SECRET": "s3cr3t", "ARBO_MCP_TOKEN": "t0ken"}
     server = subprocess.Popen(
         [sys.executable, "-m", "arbo_mcp.cli", "serve", "--run", str(run.root)],
-        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        cwd=ROOT, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
     )  # fmt: skip
     try:
         # The server's own command line: `python -m arbo_mcp.server.cli [variant flags] --run ROOT`.
@@ -269,6 +274,17 @@ def test_arbo_serve_runs_the_server_where_the_runs_host_folder_does_not_exist(tm
         view = Path(f"/proc/{inner[0]}/root")
         assert (view / str(run.root).lstrip("/") / "workspace" / "env.py").exists()
         assert not (view / str(run.root).lstrip("/") / "host").exists()
+        # Of the user's environment, the basics and the token's variable: no other secret of the host's.
+        environ = dict(
+            entry.split("=", 1)
+            for entry in Path(f"/proc/{inner[0]}/environ").read_text().split("\0")
+            if entry
+        )
+        assert "ARBO_HOST_SECRET" not in environ
+        assert environ["ARBO_MCP_TOKEN"] == "t0ken"
+        assert environ["PATH"] == os.environ["PATH"]
+        assert environ["HOME"] == str(home)
+        assert list((view / str(home).lstrip("/")).iterdir()) == []  # a fresh HOME, empty
     finally:
         server.kill()
         server.wait(timeout=10)
@@ -563,3 +579,40 @@ def test_what_a_launch_could_write_is_its_workspace_scratch_config_and_named_pat
         scratch=(scratch,),
     )
     assert writable(view) == [layout["run"] / "workspace", scratch, layout["home"] / ".claude", own]
+
+
+def test_setuid_bits_left_anywhere_the_agent_could_write_are_cleared_and_recorded(
+    layout: dict[str, Path], tmp_path: Path
+):
+    workspace = layout["run"] / "workspace"
+    (workspace / "tools").mkdir()
+    (workspace / "tools" / "py").write_bytes(b"\x7fELF")
+    (workspace / "tools" / "py").chmod(0o4755)
+    login = layout["home"] / ".claude" / "helper"
+    login.write_bytes(b"\x7fELF")
+    login.chmod(0o2755)
+    outside = tmp_path / "elsewhere"  # nothing the view showed writable: the host leaves it alone
+    outside.write_bytes(b"")
+    outside.chmod(0o4755)
+    view = AgentView(run_root=layout["run"], workspace=workspace, home=layout["home"], agent="claude")
+    event = clear_setid_left(agent_writable(workspace, view), workspace)
+    assert event is not None
+    assert event.kind == "setid_cleared"
+    assert event.file == "tools/py"
+    assert f"2 path(s) (tools/py, {login})" in event.message
+    assert stat.S_IMODE((workspace / "tools" / "py").stat().st_mode) == 0o755
+    assert stat.S_IMODE(login.stat().st_mode) == 0o755
+    assert outside.stat().st_mode & stat.S_ISUID
+    assert clear_setid_left(agent_writable(workspace, view), workspace) is None  # nothing left: no event
+    # A launch's own folder that outlives it (a baseline's state, in the run directory) is swept too.
+    state = layout["run"] / "proposer"
+    state.mkdir()
+    (state / "tree.json").write_bytes(b"{}")
+    (state / "tree.json").chmod(0o4644)
+    event = clear_setid_left(agent_writable(workspace, view, (state,)), workspace)
+    assert event is not None
+    assert event.file is None  # outside the workspace: named by its whole path
+    assert str(state / "tree.json") in event.message
+    # Without a sandbox the host cannot know the agent's reach: it sweeps the workspace and those folders.
+    assert agent_writable(workspace, None) == [workspace]
+    assert agent_writable(workspace, None, (state,)) == [workspace, state]
