@@ -28,11 +28,33 @@ def no_template_syntax(text: str) -> bool:
     return not re.search(r"\{\{|\}\}|\{[a-z_]+\}", text)
 
 
-@pytest.mark.parametrize("history", HISTORIES)
-def test_every_history_keeps_the_published_field_names(history):
+@pytest.mark.parametrize("history", [h for h in HISTORIES if h != "none"])
+def test_every_history_that_shows_results_keeps_the_published_field_names(history):
     text = render_instruction(**ROUND, variant=Variant(history=history))
     for field in OBSERVATION_FIELDS:
         assert f"`{field}`" in text, field
+    assert no_template_syntax(text)
+
+
+def test_the_iid_control_says_nothing_of_earlier_rounds_an_incumbent_or_notes():
+    text = render_instruction(**ROUND, variant=Variant(history="none"))
+    assert "## No history" in text
+    assert "every round's workspace is a fresh copy of the bootstrap commit" in text
+    assert "`iteration_012/`: this round's folder, the only one" in text
+    for absent in ("incumbent", "earlier rounds found", "Earlier folders are history", "analysis", "`merge`"):
+        assert absent not in text, absent
+    for field in ("decision", "raw.candidates", "train_log", "series"):
+        assert f"`{field}`" not in text, field
+    assert no_template_syntax(text)
+
+
+def test_the_iid_controls_task_prompt_says_no_result_is_shown():
+    text = render_task_prompt(**TASK, variant=Variant(history="none"))
+    assert "This run shows you no result of any round" in text
+    assert "no earlier round's folder is in the workspace" in text
+    assert "`success_rate_*`" not in text
+    assert "observation log" not in text
+    assert "incumbent" not in text
     assert no_template_syntax(text)
 
 
@@ -92,6 +114,7 @@ def test_the_session_prompt_holds_the_task_budget_and_tools_and_nothing_of_the_m
         ("full", "`get_traceback`"),
         ("no-observations", "`last_round`"),
         ("retrieval-ga", "`retrieve_history`"),
+        ("none", "No result comes back"),
     ],
 )
 def test_the_session_prompt_says_where_results_come_back_in_each_history(history, where):

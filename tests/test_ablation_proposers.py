@@ -123,6 +123,19 @@ def test_without_a_schedule_the_scripted_proposer_stays_on_its_branch_and_climbs
     assert "the best so far iteration_001/reward1.py" in analysis
 
 
+@pytest.mark.parametrize("schedule", ["alternating", "none"])
+def test_under_the_iid_control_the_scripted_proposer_varies_the_seed_afresh_on_main(tmp_path, schedule):
+    run = variant_run(tmp_path / "run", "none", schedule)
+    done = scripted(run, Variant(history="none", schedule=schedule))
+    assert done.returncode == 0, done.stderr
+    commit = head_of_round(run)
+    assert commit.parents[0].hexsha == run.bootstrap  # the only commit the fresh workspace had
+    assert commit.stats.files.keys() == {f"iteration_003/reward{k}.py" for k in (1, 2, 3)}
+    assert commit.message.strip() == "Round 3: candidates"  # no notes: commit_round takes no message
+    assert git.Repo(run.layout.workspace).active_branch.name == "main"
+    assert round_json(run)["state"] == "evaluating"
+
+
 # The OpenAI-compatible loop
 
 
@@ -149,6 +162,23 @@ def test_the_openai_loop_offers_only_the_served_tools_without_observations(tmp_p
     assert parse_usage(done.stdout).stop == "committed"
 
 
+def test_the_openai_loop_under_the_iid_control_offers_no_history_and_speaks_of_none(tmp_path, chat_server):
+    run = variant_run(tmp_path / "run", "none")
+    server = chat_server()
+    done = openai_cli(run, server.url, Variant(history="none"))
+    assert done.returncode == 0, done.stderr
+    first = server.requests()[0]["request"]
+    assert {t["function"]["name"] for t in first["tools"]} == Variant(history="none").tools - {
+        "wait_for_next_round"
+    }
+    system, prompt = first["messages"][0]["content"], first["messages"][1]["content"]
+    assert "history" not in system
+    instruction, _task_md, steering = prompt.split("\n\n---\n\n")  # (the fixture's TASK.md is full's)
+    assert "## No history" in instruction
+    assert "incumbent" not in instruction + steering
+    assert head_of_round(run).stats.files.keys() == {"iteration_003/reward1.py"}
+
+
 async def play_host(run: Run, rounds: int) -> list[int]:
     """What the host does between the rounds of a session: on each hand-over, record the round and
     publish the next; after `rounds`, publish done. Returns the rounds it saw committed."""
@@ -168,7 +198,8 @@ async def play_host(run: Run, rounds: int) -> list[int]:
                     samples_used=last.samples_used, attempts_used=last.attempts_used + 1,
                 )
             )  # fmt: skip
-            log.mirror_to(run.layout.mirror)
+            if run.layout.history_dir.exists():
+                log.mirror_to(run.layout.mirror)
             if len(committed) == rounds:
                 write_round(run.layout, current.model_copy(update={"state": "done"}))
             else:
@@ -177,8 +208,9 @@ async def play_host(run: Run, rounds: int) -> list[int]:
 
 
 @pytest.mark.anyio
-async def test_an_openai_session_plays_round_after_round_in_one_conversation(tmp_path, chat_server):
-    run = variant_run(tmp_path / "run", "full", "none")
+@pytest.mark.parametrize("history", ["full", "none"])
+async def test_an_openai_session_plays_round_after_round_in_one_conversation(tmp_path, chat_server, history):
+    run = variant_run(tmp_path / "run", history, "none")
     server = chat_server()
     stream = io.StringIO()
     log = TranscriptLog(stream)
@@ -203,7 +235,11 @@ async def test_an_openai_session_plays_round_after_round_in_one_conversation(tmp
     requests = server.requests()
     last = requests[-1]["request"]["messages"]
     assert last[1]["content"] == prompt  # one conversation: round 4 still holds round 3's start
-    assert sum(m["role"] == "user" and m["content"].startswith(NEW_ROUND_MARK) for m in last) == 1
+    (opened,) = [
+        m["content"] for m in last if m["role"] == "user" and m["content"].startswith(NEW_ROUND_MARK)
+    ]
+    # Under the IID control no result comes back, and the loop does not say one did.
+    assert ("The results of your last commit are in" in opened) == (history == "full")
     assert "every round" in last[0]["content"]
     assert "search_mode" not in prompt
     assert "wait_for_next_round" not in {t["function"]["name"] for t in requests[0]["request"]["tools"]}

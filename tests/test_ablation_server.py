@@ -54,6 +54,7 @@ SERVED = {
     "no-observations": FULL_TOOLS - HISTORY_TOOLS,
     "retrieval-embed": FULL_TOOLS - HISTORY_TOOLS | {"retrieve_history"},
     "retrieval-ga": FULL_TOOLS - HISTORY_TOOLS | {"retrieve_history"},
+    "none": FULL_TOOLS - HISTORY_TOOLS - {"write_analysis"},
 }
 ALL_RESOURCES = {"arbo://round/current", "arbo://task", "arbo://observations"}
 CANDIDATE_TEMPLATES = {
@@ -67,6 +68,7 @@ RESOURCES = {
     "no-observations": ({"arbo://round/current", "arbo://task"}, set()),
     "retrieval-embed": ({"arbo://round/current", "arbo://task"}, set()),
     "retrieval-ga": ({"arbo://round/current", "arbo://task"}, set()),
+    "none": ({"arbo://round/current", "arbo://task"}, set()),
 }
 
 

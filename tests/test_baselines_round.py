@@ -14,8 +14,9 @@ import pytest
 from mcp import Client
 from server_fixtures import build_run
 
-from arbo_mcp.server import build_server
+from arbo_mcp.server import ServerSettings, build_server
 from arbo_mcp.workspace import CandidateError, CandidateRecord, Observation, ObservationLog, Raw, Series
+from arbo_mcp.workspace.variants import Variant
 from clients.baselines.errors import LLMError
 from clients.baselines.llm import LLM, Log
 from clients.baselines.proposer import Options, play_round
@@ -197,6 +198,17 @@ async def test_a_server_that_hides_the_history_is_refused_before_any_call(run, b
     assert "--history full" in transcript
     assert requests(record) == []
     assert not (run.root / "proposer").exists()
+
+
+@pytest.mark.parametrize("method", ["eureka", "revolve", "rf-agent", "rstar", "shinka"])
+async def test_every_baseline_refuses_the_iid_control_by_name_before_any_call(run, backbone, method):
+    url, record = backbone()
+    server = build_server(ServerSettings(run=run.root, variant=Variant(history="none")))
+    stop, committed, _llm, transcript = await play(run.root, url, method, server=server)
+    assert (stop, committed) == ("refused", 0)
+    assert f"baseline:{method} needs the MCP tools" in transcript
+    assert "not no-observations, retrieval-* or none" in transcript
+    assert requests(record) == []
 
 
 async def test_without_write_analysis_the_round_is_committed_without_notes(run, backbone):

@@ -20,7 +20,7 @@ from arbo_mcp.host.runconfig import RunOptions
 from arbo_mcp.workspace import ObservationLog, read_observations
 from tests.test_observation_log import observation
 
-ISSUE_ARMS = ["minimax", "qwen", "claude", "no-belief", "explore-only", "codex-bare"]
+ISSUE_ARMS = ["minimax", "qwen", "claude", "no-belief", "explore-only", "iid", "codex-bare"]
 
 
 def spec(**top) -> dict:
@@ -282,6 +282,10 @@ def test_init_writes_the_commented_example_with_the_issues_arms(tmp_path):
     assert data["arms"]["minimax"]["agent_arg"] == ["--temperature", "0.7"]
     assert data["arms"]["qwen"]["agent_arg"] == ["--temperature", "0.7"]
     assert data["arms"]["codex-bare"]["schedule"] == "none"
+    # The IID control is the full method's backbone with the history switched off, nothing else.
+    iid = dict(data["arms"]["iid"])
+    assert iid.pop("history") == "none"
+    assert iid == data["arms"]["minimax"]
     again = CliRunner().invoke(arbo, ["experiment", "init", str(target)])
     assert again.exit_code != 0
     assert "exists" in again.output

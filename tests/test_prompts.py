@@ -9,14 +9,17 @@ from pathlib import Path
 
 import pytest
 
+from arbo_mcp.host.schedule import ScheduleConfig
 from arbo_mcp.workspace import ReferenceSpread, TaskFacts, TrainingFacts, WorldFact, prompts
 from arbo_mcp.workspace.prompts import (
     Incumbent,
     render_instruction,
     render_round_prompt,
     render_task_prompt,
+    schedule_plan,
     steering_prompt,
 )
+from arbo_mcp.workspace.variants import Variant
 
 BOOTSTRAP = "0b5c1e9d7a41f2c3b4a5968778695a4b3c2d1e0f"
 INCUMBENT = Incumbent(file="iteration_004/reward3.py", score=0.4125, commit="9f8e7d6c5b4a")
@@ -280,6 +283,31 @@ def test_the_two_steering_prompts_differ_in_their_mode_guidance():
     assert "This round explores." in explore
     assert "This round exploits." in exploit
     assert "This round exploits." not in explore
+
+
+@pytest.mark.parametrize("mode", ["explore", "exploit"])
+def test_the_iid_controls_steering_names_no_incumbent_and_no_earlier_round_even_when_given_one(mode):
+    iid = Variant(history="none")
+    incumbent = Incumbent(file="iteration_002/reward1.py", score=0.75, commit="c" * 40)
+    plan = schedule_plan(ScheduleConfig(), 3, 5, iid)
+    text = steering_prompt(mode, bootstrap_sha=BOOTSTRAP, incumbent=incumbent, plan=plan, variant=iid)
+    for absent in (
+        "incumbent",
+        "0.75",
+        "iteration_002",
+        "c" * 40,
+        "accepted yet",
+        "earlier probe",
+        "winning",
+    ):
+        assert absent not in text, absent
+    assert "exactly one commit" in text
+    assert f"holds the bootstrap commit `{BOOTSTRAP}` alone" in text
+    assert (
+        "This run's schedule steers every round to explore: it would exploit after an accepted round" in plan
+    )
+    assert text.rstrip().endswith(f"search_mode: {mode}")
+    assert not has_placeholder(text)
 
 
 def test_an_unknown_mode_is_refused():

@@ -98,8 +98,8 @@ def test_a_computed_default_is_not_reported_missing_when_what_it_is_computed_fro
         ({"seed": 2**32}, "--seed must be at most 4294967295 (training seed of every candidate); got 4294967296."),
         ({"round_timeout": float("nan")}, "--round-timeout must be a finite number (seconds per agent run); got nan."),
         ({"round_timeout": 0.0}, "--round-timeout must be more than 0 (seconds per agent run); got 0.0."),
-        ({"history": "none"}, "--history must be one of 'full', 'no-belief', 'no-observations', "
-         "'retrieval-embed', 'retrieval-ga'; got 'none'."),
+        ({"history": "nothing"}, "--history must be one of 'full', 'no-belief', 'no-observations', "
+         "'retrieval-embed', 'retrieval-ga', 'none'; got 'nothing'."),
         ({"agent_env": [5]}, "every item of --agent-env must be a string; got 5."),
         ({"agent": "openai"}, "--agent openai needs --base-url and --model."),
         ({"agent": "command:  "}, "--agent 'command:  ': use one of scripted"),

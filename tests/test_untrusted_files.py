@@ -29,7 +29,14 @@ from arbo_mcp.workspace import (
     read_round,
     write_round,
 )
-from arbo_mcp.workspace.untrusted import MAX_DEPTH, clear_setid, read_file, remove_special, write_file
+from arbo_mcp.workspace.untrusted import (
+    MAX_DEPTH,
+    clear_setid,
+    empty_folder,
+    read_file,
+    remove_special,
+    write_file,
+)
 
 LIMIT = 1024
 
@@ -395,6 +402,57 @@ def test_remove_special_removes_links_fifos_sockets_and_devices_and_follows_none
     assert sorted(sweep.changed) == ["dirlink", "notes/fifo", "notes/link", "sock"]
     assert sorted(p.name for p in ground.rglob("*")) == ["keep.txt", "notes"]
     assert secret(ground).read_text() == "the run's key\n"
+
+
+# empty_folder: the reset of a workspace under --history none.
+
+
+def test_empty_folder_removes_everything_below_the_root_and_keeps_the_root(ground: Path):
+    (ground / "notes" / "a.txt").write_text("a")
+    (ground / ".hidden").write_text("b")
+    (ground / "notes" / "inner").mkdir()
+    (ground / "notes" / "inner" / "c.txt").write_text("c")
+    before = ground.stat().st_ino
+    empty_folder(ground)
+    assert list(ground.iterdir()) == []
+    assert ground.stat().st_ino == before  # the same folder: a sandbox's bind mount of it still holds
+
+
+def test_empty_folder_removes_links_without_following_them(ground: Path):
+    (ground / "to-host").symlink_to(secret(ground).parent)
+    (ground / "notes" / "key").symlink_to(secret(ground))
+    (ground / "dangling").symlink_to(ground / "nowhere")
+    empty_folder(ground)
+    assert list(ground.iterdir()) == []
+    assert secret(ground).read_text() == "the run's key\n"
+
+
+def test_empty_folder_empties_folders_the_agent_closed_to_its_owner(ground: Path):
+    for mode, name in ((0o000, "closed"), (0o500, "read-only"), (0o100, "enter-only")):
+        folder = ground / "notes" / name
+        folder.mkdir()
+        (folder / "inside.txt").write_text(name)
+        folder.chmod(mode)
+    ground.chmod(0o500)
+    empty_folder(ground)
+    assert list(ground.iterdir()) == []
+
+
+def test_empty_folder_removes_fifos_and_sockets_without_blocking(ground: Path):
+    os.mkfifo(ground / "notes" / "fifo")
+    server = socket.socket(socket.AF_UNIX)
+    server.bind(str(ground / "sock"))
+    server.close()
+    bounded(lambda: empty_folder(ground))
+    assert list(ground.iterdir()) == []
+
+
+def test_empty_folder_removes_a_tree_many_times_deeper_than_the_walk(ground: Path):
+    deep = ground.joinpath(*["d"] * (3 * MAX_DEPTH + 7))
+    deep.mkdir(parents=True)
+    (deep / "bottom.txt").write_text("the bottom")
+    empty_folder(ground)
+    assert list(ground.iterdir()) == []
 
 
 # The workspace's repository: the host's git reads it with plain opens.

@@ -64,6 +64,17 @@ api_key_env = "MINIMAX_API_KEY"
 agent_arg = ["--temperature", "0.7"]
 schedule = "explore-only"
 
+# The IID control: minimax with the method's prompts, shown nothing of any earlier round (no score, no
+# incumbent, no history tool; every round starts from the bootstrap commit alone), so each round is an
+# independent draw. Whether the feedback loop helps at all is this arm against minimax.
+[arms.iid]
+agent = "openai"
+model = "MiniMaxAI/MiniMax-M2"
+base_url = "http://127.0.0.1:8001/v1"
+api_key_env = "MINIMAX_API_KEY"
+agent_arg = ["--temperature", "0.7"]
+history = "none"
+
 # One stock coding agent with the same task, budget and tools, and no framework around it.
 [arms.codex-bare]
 agent = "codex"

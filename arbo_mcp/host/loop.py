@@ -34,6 +34,7 @@ from arbo_mcp.host.commit_check import CommitCheck, check_round_commit
 from arbo_mcp.host.creation import create_run
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.executor_options import ExecutorOptions
+from arbo_mcp.host.fresh_workspace import FreshWorkspace
 from arbo_mcp.host.integrity import (
     JOURNAL_RESTORED,
     LOG_RESTORED,
@@ -120,6 +121,12 @@ class Host:
         self.observations = self.log.read()
         with WorkspaceRepo(self.layout) as repo:
             self.bootstrap_sha = repo.bootstrap_sha
+        # --history none: each round's workspace is a fresh copy of the bootstrap, the rounds archived.
+        self.fresh = (
+            FreshWorkspace(self.layout, self.bootstrap_sha, self.task.spec.agent_facts(self.config.profile))
+            if self.variant.fresh_workspace
+            else None
+        )
         self.recording = self._recording(rerun or RerunOptions())
         self.proposer = Proposer(
             self.config, self.layout, self.task, self.bootstrap_sha, self.sessions, self._journal
@@ -193,6 +200,8 @@ class Host:
         mode: Mode = opened.mode
         self.progress.round_started(n, mode)
         check = self._commit_of(n, opened)
+        if self.fresh is not None:
+            self.fresh.keep(n, check.commit)
         evaluated = self.journal.last(EvaluationDone, n)
         if evaluated is None:
             evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, mode, check)))
@@ -206,13 +215,17 @@ class Host:
         self.progress.round_done(self.observations[-1])
 
     def _open(self, n: int) -> RoundOpened:
-        # ψ fixes the round's mode from the acceptance record; commits will count from today's heads.
+        # ψ fixes the round's mode from the acceptance record (an empty one where the agent is shown no
+        # results: a mode that follows the record would tell it); commits will count from today's heads.
+        shown = self.variant.results_shown
         mode = self.config.schedule.mode_of(
             n,
-            [o.decision == "accepted" for o in self.observations],
+            [shown and o.decision == "accepted" for o in self.observations],
             [o.mode for o in self.observations],
-            self.incumbent is not None,
+            shown and self.incumbent is not None,
         )
+        if self.fresh is not None:
+            self.fresh.reset()
         with WorkspaceRepo(self.layout, self.bootstrap_sha) as repo:
             return self._journal(RoundOpened(round=n, mode=mode, base_heads=repo.branch_heads()))
 
@@ -272,7 +285,12 @@ class Host:
         # Each candidate's progress reaches the agent too, in the evaluating round's file.
         evaluating = self._round_state(n, mode, "evaluating", deadline=None)
         with RoundProgress(
-            self.layout, evaluating, check.files, total, also=self.progress.candidate_progress
+            self.layout,
+            evaluating,
+            check.files,
+            total,
+            also=self.progress.candidate_progress,
+            publish=self.variant.results_shown,  # a candidate that stops early has failed
         ) as progress:
             records, events = self.evaluator.evaluate(n, batch, self.observations, progress)
         for event in events:
@@ -338,8 +356,18 @@ class Host:
     def _steering(self, n: int, mode: Mode) -> str:
         # What is true of this run now: its incumbent, and what its schedule does with the rounds left.
         left = min(self.config.max_attempts - self.attempts_used, self.config.budget - self.samples_used)
-        plan = schedule_plan(self.config.schedule, n, max(1, left))
-        return steering_prompt(mode, bootstrap_sha=self.bootstrap_sha, incumbent=self.incumbent, plan=plan)
+        plan = schedule_plan(self.config.schedule, n, max(1, left), self.variant)
+        return steering_prompt(
+            mode,
+            bootstrap_sha=self.bootstrap_sha,
+            incumbent=self._shown_incumbent,
+            plan=plan,
+            variant=self.variant,
+        )
+
+    @property
+    def _shown_incumbent(self) -> Incumbent | None:
+        return self.incumbent if self.variant.results_shown else None
 
     def _round_state(self, n: int, mode: Mode, state: str, deadline: datetime | None) -> RoundState:
         last = (
@@ -358,7 +386,7 @@ class Host:
             attempts_used=self.attempts_used,
             attempts_max=self.config.max_attempts,
             bootstrap_sha=self.bootstrap_sha,
-            incumbent=self.incumbent,
+            incumbent=self._shown_incumbent,
             deadline=deadline,
             last_round=last,
         )

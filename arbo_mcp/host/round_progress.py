@@ -8,6 +8,9 @@ round.json into a stream of writes (each one also notifies the server's subscrib
 blocks the oracle's threads on one another beyond the lock around one small file. The host publishes
 the next round over it when the evaluation is done; leaving the `with` block stops the writes first,
 so a late call can never overwrite the round published after.
+
+Under `--history none` nothing is published (`publish=False`): how far a candidate got tells whether it
+failed, which that history keeps from the agent; the callback `also` still hears every call.
 """
 
 from __future__ import annotations
@@ -38,13 +41,14 @@ class RoundProgress:
         also: Callback | None = None,
         min_seconds: float = MIN_SECONDS,
         clock: Callable[[], float] = time.monotonic,
+        publish: bool = True,
     ):
         self._layout, self._round, self._also = layout, evaluating, also
         self._min_seconds, self._clock = min_seconds, clock
         self._done = {file: CandidateProgress(file=file, done=0, total=max(1, total)) for file in files}
         self._lock = threading.Lock()
         self._last: float | None = None
-        self._open = True
+        self._open = publish
 
     def __enter__(self) -> RoundProgress:
         return self

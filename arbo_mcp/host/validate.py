@@ -34,8 +34,8 @@ from arbo_mcp.workspace import (
     ObservationLog,
     RunLayout,
     WorkspaceError,
-    WorkspaceRepo,
 )
+from arbo_mcp.workspace.round_archive import scored_commits
 
 if TYPE_CHECKING:
     from arbo_mcp.host.executor_options import ExecutorOptions
@@ -170,7 +170,7 @@ def find_incumbent(layout: RunLayout) -> tuple[ValidatedCandidate, str]:
             "(or start it with `arbo run`) first"
         )
     observation, candidate = best
-    with WorkspaceRepo(layout) as repo:
+    with scored_commits(layout) as repo:  # the round archive under --history none, else the workspace
         code = repo.read_file_at(observation.commit, candidate.file)
     sha = oracle.code_sha(code)
     if sha != candidate.code_sha:

@@ -51,6 +51,8 @@ def instructions(variant: Variant) -> str:
         history = "the history with list_rounds, list_candidates, get_curves and get_traceback, "
     elif variant.retriever is not None:
         history = "past observations with retrieve_history, "
+    elif not variant.results_shown:
+        history = ""  # history none: nothing of an earlier round is served
     else:
         history = "the incumbent and the last round's results in get_round, "
     writes = "write_candidate, write_analysis" if variant.belief else "write_candidate"

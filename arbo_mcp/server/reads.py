@@ -172,6 +172,8 @@ def withheld(variant: Variant) -> dict[str, str]:
             f"'.arbo_history/' is not served in this run (history {variant.history}): past observations "
             "come only through retrieve_history."
         )
+    elif not variant.results_shown:
+        why = "This run shows nothing of earlier rounds (history none): there is no observation log to read."
     else:
         why = (
             f"This run keeps no observation log (history {variant.history}): get_round carries the "
@@ -191,7 +193,8 @@ def register(server: MCPServer, variant: Variant) -> None:
 
         Under the histories that serve the observation log, `last_round` summarises the last recorded round;
         under `no-observations` it is that round's whole observation line, its curves cut to a few points; the
-        retrieval histories have no `last_round`."""
+        retrieval histories have no `last_round`; under `none` there is neither `last_round` nor incumbent
+        nor progress."""
         state = lifespan_state(ctx)
         return round_view(current_round(state), variant, state.history)
 

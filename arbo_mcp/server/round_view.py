@@ -7,6 +7,8 @@ round.json is the host's record; the view adds what follows from it (`rounds_lef
 Its `last_round` field depends on the variant, and so does the model: the full line under
 `no-observations` (the one past round that history shows), a summary under `full` and `no-belief`, and
 no field at all under the retrieval histories, whose observations come only through `retrieve_history`.
+Under `none` (the IID control) the round has no incumbent and no training progress either
+(`RoundWithoutResults`): nothing in it depends on an earlier round's result.
 """
 
 from __future__ import annotations
@@ -29,11 +31,12 @@ from arbo_mcp.workspace import (
 )
 from arbo_mcp.workspace.variants import Variant
 
-__all__ = ["RoundView", "round_view", "view_model"]
+__all__ = ["RoundView", "RoundWithoutResults", "round_view", "view_model"]
 
 
-class RoundView(BaseModel):
-    """The published round: mode, steering, state, budget used and left, incumbent, training progress."""
+class RoundWithoutResults(BaseModel):
+    """The published round: mode, steering, state, budget used and left (history none: no incumbent, no
+    training progress, nothing of an earlier round)."""
 
     round: int = Field(description="Round number, from 1.")
     mode: Mode = Field(description="explore, exploit, or none (no steering).")
@@ -51,8 +54,13 @@ class RoundView(BaseModel):
     attempts_max: int = Field(description="Round budget of the whole run, rounds without a commit included.")
     rounds_left: int = Field(description="Rounds still to play, this one included; 0 once finished.")
     bootstrap_sha: str = Field(description="The bootstrap commit; explore branches start here.")
-    incumbent: Incumbent | None = Field(description="Best candidate so far (file, score, commit); None yet.")
     deadline: datetime | None = Field(description="When the host stops waiting for this round's commit.")
+
+
+class RoundView(RoundWithoutResults):
+    """The published round: mode, steering, state, budget used and left, incumbent, training progress."""
+
+    incumbent: Incumbent | None = Field(description="Best candidate so far (file, score, commit); None yet.")
     progress: list[CandidateProgress] = Field(
         description="While evaluating: timesteps trained so far per candidate, every few seconds."
     )
@@ -93,8 +101,10 @@ class RoundViewWithLine(RoundView):
     )
 
 
-def view_model(variant: Variant) -> type[RoundView]:
+def view_model(variant: Variant) -> type[RoundWithoutResults]:
     """The model `get_round` answers with under `variant`."""
+    if not variant.results_shown:
+        return RoundWithoutResults
     if variant.bounded_context:
         return RoundViewWithLine
     if variant.history_tools:
@@ -102,14 +112,15 @@ def view_model(variant: Variant) -> type[RoundView]:
     return RoundView
 
 
-def round_view(state: RoundState, variant: Variant, history: HistoryIndex) -> RoundView:
+def round_view(state: RoundState, variant: Variant, history: HistoryIndex) -> RoundWithoutResults:
     """`state` as the agent reads it under `variant`, the log's last line summarised where it is served."""
     finished = state.state == "done"
     samples_left = state.samples_max - state.samples_used
     rounds_left = 0 if finished else max(0, min(state.attempts_max - state.attempts_used, samples_left))
-    fields = state.model_dump(exclude={"last_round"})
-    fields |= {"finished": finished, "samples_left": samples_left, "rounds_left": rounds_left}
     model = view_model(variant)
+    withheld = {"last_round"} if issubclass(model, RoundView) else {"last_round", "incumbent", "progress"}
+    fields = state.model_dump(exclude=withheld)
+    fields |= {"finished": finished, "samples_left": samples_left, "rounds_left": rounds_left}
     if model is RoundViewWithLine:
         line = state.last_round
         fields["last_round"] = line.model_dump(mode="json") if line is not None else None

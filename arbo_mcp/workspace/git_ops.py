@@ -318,6 +318,11 @@ class WorkspaceRepo:
         tips = [f"refs/heads/{name}" for name in self.branch_heads()] if heads is None else list(heads)
         return self._commits([*tips, *(f"^{sha}" for sha in bases)])
 
+    def push(self, target: Path, refspecs: Sequence[str]) -> None:
+        """Copy commits into the repository at `target`, each `<sha>:<full ref name>` of `refspecs`,
+        with every object they reach (the host's round archive, workspace/round_archive.py)."""
+        self._git("push", "--quiet", "--no-verify", str(target), *refspecs)
+
     def files_changed(self, commit: str) -> list[str]:
         """Paths `commit` changes against its first parent (every path for the bootstrap commit)."""
         return _files(self._commit(commit))
@@ -396,12 +401,13 @@ class WorkspaceRepo:
             raise GitOpError(f"git {args[0]} failed: {_words(exc)}") from None
 
 
-def _open_repo(path: Path, create: bool = False) -> git.Repo:
-    """The one place a `git.Repo` is built: hermetic config, no hooks, fixed identity, a defused `.git`."""
+def _open_repo(path: Path, create: bool = False, bare: bool = False) -> git.Repo:
+    """The one place a `git.Repo` is built: hermetic config, no hooks, fixed identity, a defused `.git`.
+    `bare` (with `create`): a repository without a working tree, as the host's round archive."""
     if not create:
         _defuse(Path(path) / ".git")
     try:
-        repo = git.Repo.init(path, mkdir=True, initial_branch=MAIN) if create else git.Repo(path)
+        repo = git.Repo.init(path, mkdir=True, initial_branch=MAIN, bare=bare) if create else git.Repo(path)
     except (git.InvalidGitRepositoryError, git.NoSuchPathError):
         raise GitOpError(f"{path} is not a workspace git repository") from None
     repo.git.update_environment(

@@ -81,6 +81,12 @@ class RunLayout:
         return self.host / "observations.jsonl"
 
     @property
+    def round_archive(self) -> Path:
+        """Under `--history none`: the host's bare repository of every round's commits, which the
+        workspace no longer holds (workspace/round_archive.py)."""
+        return self.host / "rounds.git"
+
+    @property
     def journal(self) -> Path:
         return self.host / "journal.jsonl"
 

@@ -76,9 +76,8 @@ class Incumbent:
 _INSTRUCTION = """\
 # Reward design: round {round_number}
 
-You are the proposer in a search for a reward function. Each round you read what earlier rounds \
-found, write a batch of candidate rewards for the task, {record_reasoning}and commit the batch \
-once. A trusted host, which no tool of yours can reach, then trains one policy per candidate and \
+You are the proposer in a search for a reward function. Each round you {read_history}write a batch \
+of candidate rewards for the task, {record_reasoning}and commit the batch once. A trusted host, which no tool of yours can reach, then trains one policy per candidate and \
 scores it with the task's fixed acceptance metric `{acceptance_key}`.
 
 ## This round
@@ -87,8 +86,7 @@ scores it with the task's fixed acceptance metric `{acceptance_key}`.
 - candidate folder: `{candidate_dir}` (reward1.py .. rewardN.py, N between 1 and {n_max})
 - samples used: {samples_used} of {max_samples} (one per candidate file)
 - attempts used: {attempts_used} of {max_attempts} (one per round, committed or not)
-- incumbent: {incumbent}
-{deadline}
+{incumbent}{deadline}
 ## What a reward is for
 
 Your reward is a training signal and nothing more. The acceptance metric is fixed by the task: you \
@@ -100,18 +98,15 @@ cannot edit it, and copying it into your reward is not the aim. A reward whose o
 - `env.py` (read-only): the whole task. It documents every state field your reward may read, with \
 names, shapes, frames and units, and it holds the code that computes `{acceptance_key}`.
 - `TASK.md`: the task prompt: description, reward contract, metric and budget.
-- `iteration_NNN/`: one folder per round. Earlier folders are history; only this round's is trained.
+{iterations}
 {workspace_extra}
 Nothing outside {yours} is yours to change.
 
 {history_section}
 
-Every candidate is recorded, not only the winners. A candidate that crashed still spent its sample \
-and says nothing about the idea behind it: fix the crash before you judge the idea. Training is \
-deterministic, so a file whose code repeats an earlier candidate is not trained again, is marked \
-duplicate, and still costs a sample.
+{recorded}
 
-## Reading the history
+## Reading the {what_is_read}
 
 These tools only read:
 
@@ -135,6 +130,29 @@ besides the incumbent and the last round, it is all you will know of earlier rou
     "retrieval": "- `analysis.md`: your notes, overwritten every round. Keep your diagnoses and intent here; \
 the observations stay complete with the host, and `retrieve_history` brings back the ones you ask for.\n",
 }
+
+_ITERATIONS = (
+    "- `iteration_NNN/`: one folder per round. Earlier folders are history; only this round's is trained."
+)
+_ITERATION_ALONE = (
+    "- `{candidate_dir}/`: this round's folder, the only one: every round starts from the bootstrap "
+    "commit, so no earlier round's folder is here."
+)
+
+_RECORDED = """Every candidate is recorded, not only the winners. A candidate that crashed still spent its \
+sample and says nothing about the idea behind it: fix the crash before you judge the idea. Training is \
+deterministic, so a file whose code repeats an earlier candidate is not trained again, is marked \
+duplicate, and still costs a sample."""
+_RECORDED_UNSEEN = """The host records every candidate and keeps the best; you will not see any of it. \
+Training is deterministic, so a file whose code repeats an earlier candidate is not trained again and \
+still costs a sample."""
+
+_NO_HISTORY_SECTION = (
+    "## No history\n\nThis run shows you nothing of earlier rounds: not their candidates, notes or "
+    "branches (every round's workspace is a fresh copy of the bootstrap commit), and none of their "
+    "results (scores, curves, failures). Each round stands on its own: propose the candidates you judge "
+    "best from the task alone."
+)
 
 _MIRROR_FILE = "- `.arbo_history/observations.jsonl` (read-only): the host's log of every earlier round.\n"
 
@@ -196,6 +214,8 @@ _READ_TOOLS_RESTRICTED = {
 
 
 def _history_section(variant: Variant, acceptance_key: str) -> str:
+    if not variant.results_shown:
+        return _NO_HISTORY_SECTION
     if variant.history_tools:
         text = _LOG_SECTION
     elif variant.retriever is not None:
@@ -208,14 +228,18 @@ def _history_section(variant: Variant, acceptance_key: str) -> str:
 def _read_tools(variant: Variant) -> str:
     texts = _READ_TOOLS if variant.history_tools else _READ_TOOLS_RESTRICTED
     last = ", and the last round's observation line" if variant.bounded_context else ""
-    return "\n".join(
+    lines = [
         f"- `{name}`: {text.replace('{last}', last)}" for name, text in texts.items() if name in variant.tools
-    )
+    ]
+    if not variant.results_shown:
+        lines = [line.replace(" budget, incumbent,", " budget,") for line in lines]
+    return "\n".join(lines)
 
 
 def _steps(variant: Variant, n_max: int, acceptance_key: str) -> str:
+    merging = " (and `merge` when exploiting)" if variant.results_shown else ""
     steps = [
-        "Get onto the branch the search mode below asks for, with `checkout` (and `merge` when exploiting).",
+        f"Get onto the branch the search mode below asks for, with `checkout`{merging}.",
         f"Call `write_candidate` once per candidate, with an index from 1 to {n_max} and the code. Each file "
         "is checked at once for syntax and the reward contract; a refused file costs nothing, so fix it and "
         "write it again.",
@@ -269,10 +293,12 @@ go on with the round it returns, until that round's state is `done`.
 _DEADLINE = "- deadline: {deadline}; a round not committed by then ends with no commit\n"
 
 
-def _incumbent_line(incumbent: IncumbentView | None) -> str:
+def _incumbent_line(incumbent: IncumbentView | None, variant: Variant) -> str:
+    if not variant.results_shown:
+        return ""
     if incumbent is None:
-        return "none yet (no round has been accepted)"
-    return f"`{incumbent.file}`, score {incumbent.score:.6g}, at commit `{incumbent.commit}`"
+        return "- incumbent: none yet (no round has been accepted)\n"
+    return f"- incumbent: `{incumbent.file}`, score {incumbent.score:.6g}, at commit `{incumbent.commit}`\n"
 
 
 def _check_round(round_number: int, n_max: int, max_samples: int, max_attempts: int, *used: int) -> None:
@@ -319,10 +345,16 @@ def render_instruction(
         max_samples=max_samples,
         attempts_used=attempts_used,
         max_attempts=max_attempts,
-        incumbent=_incumbent_line(incumbent),
+        incumbent=_incumbent_line(incumbent, variant),
         deadline=_DEADLINE.format(deadline=deadline) if deadline else "",
+        read_history="read what earlier rounds found, " if variant.results_shown else "",
         record_reasoning="record your reasoning, " if variant.belief else "",
+        iterations=_ITERATIONS
+        if variant.results_shown
+        else _ITERATION_ALONE.format(candidate_dir=candidate_dir),
         workspace_extra=workspace_extra,
+        recorded=_RECORDED if variant.results_shown else _RECORDED_UNSEEN,
+        what_is_read="history" if variant.results_shown else "workspace",
         yours="this round's folder and `analysis.md`" if variant.belief else "this round's folder",
         history_section=_history_section(variant, acceptance_key),
         read_tools=_read_tools(variant),
@@ -348,7 +380,13 @@ def render_session_prompt(
     the budget and how a candidate gets scored through the tools; no steering, no branch rules, no
     workflow of the method (the paper's "one stock coding agent with the same task and budget")."""
     _check_round(round_number, n_max, max_samples, max_attempts, samples_used, attempts_used)
-    if variant.history_tools:
+    if not variant.results_shown:
+        results = (
+            "No result comes back: this run shows you no score, curve or failure of any round, and every "
+            "round starts from a fresh copy of the bootstrap commit, without the earlier rounds' folders, "
+            "commits or branches."
+        )
+    elif variant.history_tools:
         results = (
             "The results (score, per-term training curves, traceback) then come back through "
             "`list_rounds`, `list_candidates`, `get_candidate`, `get_curves` and `get_traceback`."

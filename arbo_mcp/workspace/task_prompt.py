@@ -37,8 +37,7 @@ round's candidate folder; files beyond {n_max}, or beyond the samples left, are 
 all N in parallel, each with the same fixed RL configuration and training budget, and every file costs \
 one sample, whether it trains well, crashes or repeats an earlier candidate. The search may spend \
 {max_samples} samples in at most {max_attempts} attempts (one attempt per round); {budget_where} says \
-how many of each are used. Only the current round's folder is trained; earlier `iteration_*` folders \
-are history.
+how many of each are used. {folders}
 
 `env.py` at the workspace root is the complete task, and it is read-only.
 
@@ -46,16 +45,32 @@ are history.
 
 The search is steered by `{acceptance_key}`, this task's acceptance metric ({metric_kind}; range \
 {metric_range}; {direction}). A candidate's score is the {aggregation}, taken at the best checkpoint its \
-training reached. A round is accepted only if its best candidate's score beats the incumbent's, and \
-nothing else counts. The description above states the goal; read the documentation at the top of \
+training reached. {acceptance} The description above states the goal; read the documentation at the top of \
 env.py and the code that computes `{acceptance_key}` for its exact formula. Write a training reward that \
 teaches the policy to reach that goal: do not reimplement or imitate the evaluator.
 
-In {metrics_where}, `{acceptance_key}_*` summarise the acceptance metric over training; \
+{results}
+"""
+
+_ACCEPTED = (
+    "A round is accepted only if its best candidate's score beats the incumbent's, and nothing else counts."
+)
+_BEST_KEPT = "The search keeps its best single candidate, and nothing else counts."
+
+_FOLDERS = "Only the current round's folder is trained; earlier `iteration_*` folders are history."
+_FOLDER_ALONE = (
+    "Only the current round's folder is trained, and every round starts from the bootstrap commit: no "
+    "earlier round's folder is in the workspace."
+)
+
+_SUMMARIES = """In {metrics_where}, `{acceptance_key}_*` summarise the acceptance metric over training; \
 `gpt_reward_*` summarise your reward as the policy actually received it, whose size or growth alone is \
 not progress; `rew_<term>_*` summarise each of your named terms and show which ones are dead, \
-saturated, exploding or drowning out the rest. Judge candidates by trends, not by absolute values.
-"""
+saturated, exploding or drowning out the rest. Judge candidates by trends, not by absolute values."""
+_NO_RESULTS = (
+    "This run shows you no result of any round: the host trains and scores every candidate and keeps "
+    "the best, and tells you neither scores nor training curves nor failures."
+)
 
 _NORMALISED = (
     "your reward is divided by a running estimate of the standard deviation of its discounted return "
@@ -76,7 +91,9 @@ def render_task_prompt(
         if value < 1:
             raise ValueError(f"{name} must be at least 1, got {value}")
     low, high = facts.metric_range
-    if variant.history_tools:
+    if not variant.results_shown:
+        budget_where, metrics_where = "the round (`get_round`)", ""
+    elif variant.history_tools:
         budget_where, metrics_where = "every line of the observation log", "the observation log"
     elif variant.retriever is not None:
         budget_where, metrics_where = "the round (`get_round`)", "every observation"
@@ -98,7 +115,13 @@ def render_task_prompt(
         max_samples=max_samples,
         max_attempts=max_attempts,
         budget_where=budget_where,
-        metrics_where=metrics_where,
+        acceptance=_ACCEPTED if variant.results_shown else _BEST_KEPT,
+        folders=_FOLDERS if variant.results_shown else _FOLDER_ALONE,
+        results=(
+            _SUMMARIES.format(metrics_where=metrics_where, acceptance_key=facts.acceptance_key)
+            if variant.results_shown
+            else _NO_RESULTS
+        ),
     )
 
 

@@ -27,6 +27,11 @@ through this module, whose contract is:
   without following links; folders deeper than `MAX_DEPTH` are not walked but closed to other users
   (group and other permissions removed), so nothing below them can be run by anyone but the owner.
   Time is linear in the number of entries.
+- `empty_folder(root)`: everything under `root` is removed, `root` kept. Each folder is entered by
+  descriptor from its parent (a link is removed, never followed), made writable for its owner where the
+  agent closed it, emptied and removed; a folder deeper than `MAX_DEPTH` is first moved up into `root`
+  under a fresh name, so no walk holds more than `MAX_DEPTH` descriptors. An agent that keeps writing
+  while it runs makes it go round again, a bounded number of times.
 
 `root` itself is trusted (the host made it) and must be a real folder. Linux only (O_PATH, /proc).
 """
@@ -45,7 +50,16 @@ from pathlib import Path, PurePosixPath
 
 from arbo_mcp.workspace.errors import UntrustedFileError
 
-__all__ = ["MAX_DEPTH", "Sweep", "clear_setid", "read_file", "remove_special", "stat_file", "write_file"]
+__all__ = [
+    "MAX_DEPTH",
+    "Sweep",
+    "clear_setid",
+    "empty_folder",
+    "read_file",
+    "remove_special",
+    "stat_file",
+    "write_file",
+]
 
 MAX_DEPTH = 64
 """Folders `clear_setid` walks below `root`; deeper ones are closed to other users instead."""
@@ -181,6 +195,51 @@ def remove_special(root: Path | str) -> Sweep:
             os.unlink(name, dir_fd=parent)
         sweep.changed.append(path)
     return sweep
+
+
+EMPTY_PASSES = 20
+"""How many times `empty_folder` goes over `root` before it gives up on an agent that keeps writing."""
+
+
+def empty_folder(root: Path | str) -> None:
+    """Remove everything inside the folder `root`, on the terms of the module's contract."""
+    top = os.open(root, _READ_DIR)
+    try:
+        os.fchmod(top, stat.S_IMODE(os.fstat(top).st_mode) | stat.S_IRWXU)
+        passes = 0
+        while names := [entry.name for entry in _listing(top)]:
+            moved_up = [_remove(top, name, top, 1) for name in names]
+            passes += not any(moved_up)  # a deep tree takes a pass per MAX_DEPTH levels, not counted
+            if passes >= EMPTY_PASSES:
+                raise UntrustedFileError(f"{root} kept filling while the host emptied it: it is not empty")
+    finally:
+        os.close(top)
+
+
+def _remove(parent: int, name: str, top: int, depth: int) -> bool:
+    """Remove `name` and everything below it; True if a folder too deep was moved up into `top`."""
+    try:
+        info = _lstat(parent, name)
+    except FileNotFoundError:
+        return False
+    if not stat.S_ISDIR(info.st_mode):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(name, dir_fd=parent)
+        return False
+    if depth > MAX_DEPTH:
+        os.rename(name, f".deep-{secrets.token_hex(8)}", src_dir_fd=parent, dst_dir_fd=top)
+        return True
+    _chmod_inode(parent, name, info, lambda m: m | stat.S_IRWXU)
+    child = _open_listable(parent, name, info)
+    if child is None:
+        return False  # swapped or gone since the lstat: the next pass sees what is there now
+    try:
+        moved_up = [_remove(child, entry.name, top, depth + 1) for entry in _listing(child)]
+    finally:
+        os.close(child)
+    with contextlib.suppress(OSError):
+        os.rmdir(name, dir_fd=parent)  # written to meanwhile: the next pass goes on
+    return any(moved_up)
 
 
 def _entries(root: Path | str, closed: list[str]) -> Iterator[tuple[int, str, os.stat_result, str]]:

@@ -30,7 +30,7 @@ __all__ = [
     "read_variant",
 ]
 
-History = Literal["full", "no-belief", "no-observations", "retrieval-embed", "retrieval-ga"]
+History = Literal["full", "no-belief", "no-observations", "retrieval-embed", "retrieval-ga", "none"]
 """What the agent may read of the search so far (the paper's Section 5, "History Representation"):
 
 - `full`: observations through the history tools and the mirror, and the belief (analysis.md);
@@ -38,7 +38,10 @@ History = Literal["full", "no-belief", "no-observations", "retrieval-embed", "re
 - `no-observations`: the belief and a bounded context only, the round with the incumbent and the last
   round's observation line; no history tools, no mirror;
 - `retrieval-embed`, `retrieval-ga`: the belief, and the observations only through
-  `retrieve_history(query, k)`, ranked by embedding similarity or by the Generative Agents rule.
+  `retrieve_history(query, k)`, ranked by embedding similarity or by the Generative Agents rule;
+- `none`: the IID control: nothing of any earlier round, neither its results nor its code nor notes.
+  Every round's workspace is a fresh copy of the bootstrap commit, the round carries no incumbent, and
+  the schedule reads no acceptance record; the host still scores and records everything.
 """
 
 Schedule = Literal["alternating", "explore-only", "exploit-only", "none"]
@@ -102,7 +105,7 @@ class Variant:
     @property
     def belief(self) -> bool:
         """The agent keeps analysis.md (and writes it with write_analysis) and commit messages."""
-        return self.history != "no-belief"
+        return self.history not in ("no-belief", "none")
 
     @property
     def history_tools(self) -> bool:
@@ -113,7 +116,7 @@ class Variant:
     @property
     def mirror(self) -> bool:
         """The host keeps `.arbo_history/observations.jsonl` in the workspace (the server reads it)."""
-        return self.history != "no-observations"
+        return self.history not in ("no-observations", "none")
 
     @property
     def retriever(self) -> Literal["embed", "ga"] | None:
@@ -128,6 +131,19 @@ class Variant:
     def bounded_context(self) -> bool:
         """round.json carries the last round's observation line (`last_round`)."""
         return self.history == "no-observations"
+
+    @property
+    def results_shown(self) -> bool:
+        """The agent learns something of earlier rounds' results: round.json's incumbent, the training
+        progress of an evaluating round, and a schedule ψ that reads the acceptance record. False under
+        `none`, where ψ sees an empty record (so `alternating` explores every round)."""
+        return self.history != "none"
+
+    @property
+    def fresh_workspace(self) -> bool:
+        """Every round's workspace is a fresh copy of the bootstrap commit (host/fresh_workspace.py):
+        no earlier round's branches, commits, objects or files."""
+        return self.history == "none"
 
     @property
     def steered(self) -> bool:

@@ -3,7 +3,7 @@ candidates' results through them and writes its candidates with `write_candidate
 it never opens a file of the run.
 
 The methods are defined on the full history of trained candidates, so a server that hides it (the
-`--history no-observations` and `retrieval-*` variants) is refused at the start with a message that
+`--history no-observations`, `retrieval-*` and `none` variants) is refused at the start with a message that
 names what is missing; a server without `write_analysis` (`--history no-belief`) is fine, the round's
 notes are then left out.
 """
@@ -38,7 +38,7 @@ def missing_tools(method: str, served: set[str], extra: frozenset[str] = frozens
         f"baseline:{method} needs the MCP tools {', '.join(missing)}, which this server does not serve. "
         "The method selects from the history of trained candidates (their code, scores, curves and "
         "tracebacks), so it runs only where that history is served: start the run with `--history full` "
-        "or `--history no-belief`, not no-observations or retrieval-*."
+        "or `--history no-belief`, not no-observations, retrieval-* or none."
     )
 
 

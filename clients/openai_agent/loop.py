@@ -5,7 +5,8 @@ A turn is one completion. The loop tells the model its turn budget and the turn 
 written (as the method's instruction file does), reminds it once when that turn comes without a
 written candidate, and nudges it once when it answers without a tool call; a second answer in a row
 without one ends the round with no commit. Its own texts name only the tools the server serves (no
-write_analysis under the history `no-belief`).
+write_analysis under the history `no-belief`), and speak of a history or of results only where the
+server shows them (not under `--history none`, whose `get_round` carries no incumbent).
 
 `run_session` (the host's launch under the schedule `none`) plays every round in one conversation:
 after each commit it waits for the next round itself, tells the model the round is open, and gives it
@@ -31,7 +32,7 @@ __all__ = ["NEW_ROUND_MARK", "Settings", "TranscriptLog", "chat_client", "run_ro
 
 _SYSTEM = """\
 You are the proposer of {what} of a reward-design search. Everything you do happens through the \
-tools: read the round, the task and the history with them, then write this round's candidates{and_notes} \
+tools: read the round, the task{and_history} with them, then write this round's candidates{and_notes} \
 and call commit_round once. Text you write outside tool calls is not recorded.
 
 You have {max_turns} tool-calling turns{per_round}, and the round scores nothing until candidates are \
@@ -50,9 +51,17 @@ NEW_ROUND_MARK = "A new round is open"
 _NEW_ROUND = (
     NEW_ROUND_MARK
     + """: round {round}, candidate folder {candidate_dir}, {samples_used} of \
-{samples_max} samples and {attempts_used} of {attempts_max} rounds used. The results of your last \
-commit are in. You have {max_turns} turns for this round; read what you need and commit again."""
+{samples_max} samples and {attempts_used} of {attempts_max} rounds used.{results_in} You have \
+{max_turns} turns for this round; read what you need and commit again."""
 )
+_RESULTS_IN = " The results of your last commit are in."
+
+
+def _results_shown(tools: list[Any]) -> bool:
+    # Under --history none the round's schema has no incumbent: there are no results to speak of.
+    round_tool = next((tool for tool in tools if tool.name == "get_round"), None)
+    schema = (round_tool.output_schema or {}) if round_tool is not None else {}
+    return "incumbent" in schema.get("properties", {})
 
 
 def _steps(offered: frozenset[str]) -> str:
@@ -189,8 +198,12 @@ async def run_session(
         if current is None or current["state"] == "done":
             log.note("the run is done")
             return tally.usage("committed")
+        results_in = _RESULTS_IN if conversation.results_shown else ""
         conversation.messages.append(
-            {"role": "user", "content": _NEW_ROUND.format(max_turns=settings.max_turns, **current)}
+            {
+                "role": "user",
+                "content": _NEW_ROUND.format(max_turns=settings.max_turns, results_in=results_in, **current),
+            }
         )
         log.block(f"round {current['round']} opened", conversation.messages[-1]["content"])
 
@@ -219,6 +232,8 @@ class _Conversation:
         self.messages: list[dict[str, Any]] = []
         self.functions: list[dict[str, Any]] = []
         self.offered: frozenset[str] = frozenset()
+        self.results_shown = True
+        """The server shows earlier rounds' results (get_round carries an incumbent)."""
         self.committed_round: int | None = None
         """The round of the last successful commit_round."""
 
@@ -234,7 +249,9 @@ class _Conversation:
             return None
         conversation.functions = function_definitions(tools)
         conversation.offered = frozenset(f["function"]["name"] for f in conversation.functions)
+        conversation.results_shown = _results_shown(tools)
         system = _SYSTEM.format(
+            and_history=" and the history" if conversation.results_shown else "",
             what="every round" if session else "one round",
             and_notes=" and analysis" if "write_analysis" in conversation.offered else "",
             max_turns=settings.max_turns,

@@ -3,8 +3,9 @@ program the mode asks for, write the search's candidates and the analysis, commi
 
 It reads the server's tool list first and uses what is served, so it runs under every ablation: the
 history from list_candidates and get_candidate, or from retrieve_history, or only the round's incumbent
-and last round (no-observations); analysis.md only where write_analysis is served; and under the
-schedule `none` (mode `none`, no branch rules) it stays on its branch and refines the best so far.
+and last round (no-observations), or nothing at all (`--history none`: every round then varies the
+seed program afresh, an independent draw); analysis.md only where write_analysis is served; and under
+the schedule `none` (mode `none`, no branch rules) it stays on its branch and refines the best so far.
 """
 
 from __future__ import annotations
