@@ -2,23 +2,42 @@
 Reacher's quick profile with the scripted proposer (and one with the OpenAI-compatible loop), as a
 user runs them.
 
-Two are the default run's end-to-end proofs, one per switch family (the history: no-observations, the
-schedule: none); the other searches are marked slow (`pytest -m slow tests/test_ablation_search.py`)."""
+Three are the default run's end-to-end proofs: the history no-observations, the history none (the IID
+control, with a shell agent that searches its workspace for earlier rounds) and the schedule none; the
+other searches are marked slow (`pytest -m slow tests/test_ablation_search.py`)."""
 
 from __future__ import annotations
 
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.workspace import ObservationLog, RunLayout, WorkspaceRepo, read_round
-from tests.test_host_loop import arbo_run, assert_records_agree, journal, observations
+from arbo_mcp.workspace.round_archive import scored_commits
+from tests.test_host_loop import (
+    ARBO_RUN,
+    REFERENCE,
+    ROOT,
+    arbo_run,
+    assert_records_agree,
+    journal,
+    observations,
+)
 
 pytestmark = [pytest.mark.mujoco, pytest.mark.e2e]
 
 TINY = ["--task", "reacher", "--profile", "quick", "--n-max", "1"]
+IID_AGENT = f"command:{sys.executable} {ROOT / 'tests' / 'iid_agent.py'} {REFERENCE}"
+
+
+def arbo_validate(run: Path, seeds: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*ARBO_RUN[:-1], "validate", str(run), "--seeds", seeds, "--workers", "1"],
+        capture_output=True, text=True, timeout=600, cwd=ROOT,
+    )  # fmt: skip
 
 
 def search(tmp_path: Path, name: str, *options: str) -> Path:
@@ -56,6 +75,72 @@ def test_alternating_with_no_observations_keeps_only_the_last_round_in_the_works
     again = arbo_run("--resume", str(run), "--history", "no-observations")  # the run's own switch: accepted
     assert again.returncode == 0, again.stderr
     assert observations(run) == lines
+
+
+def test_history_none_gives_every_round_a_fresh_workspace_where_a_shell_agent_finds_no_earlier_one(tmp_path):
+    run = search(tmp_path, "iid", "--budget", "3", "--n0", "1", "--history", "none", "--agent", IID_AGENT)
+    lines = observations(run)
+    assert lines[0]["decision"] == "accepted"
+    # ψ reads no acceptance record under this history: it never exploits, as it would after round 1.
+    assert [o["mode"] for o in lines] == ["explore", "explore", "explore"]
+    layout = RunLayout(run)
+    with scored_commits(layout) as repo:  # the host's archive: every round, as it was scored
+        for o in lines:
+            code = repo.read_file_at(o["commit"], f"iteration_{o['round']:03d}/reward1.py")
+            assert f"IID-ROUND-{o['round']}-MARK" in code
+            # What the agent's shell found of earlier rounds in its workspace, files and git alike.
+            assert "# found earlier rounds: []" in code
+    with WorkspaceRepo(layout) as repo:  # the last round's workspace: the bootstrap and its one commit
+        assert {c.sha for c in repo.lineage().commits} == {repo.bootstrap_sha, lines[-1]["commit"]}
+    final = read_round(layout)
+    assert (final.state, final.incumbent, final.progress) == ("done", None, [])
+    for n in (1, 2, 3):
+        prompt = (run / "host" / "logs" / f"round_{n:03d}.prompt.md").read_text()
+        assert "## No history" in prompt
+        assert "incumbent" not in prompt
+    assert not layout.mirror.exists()
+    ObservationLog(layout.observations).verify()
+    # `arbo validate` reads the incumbent's code from the archive.
+    validated = arbo_validate(run, "5")
+    assert validated.returncode == 0, validated.stderr
+
+
+def test_the_same_shell_agent_under_the_full_history_finds_the_earlier_round(tmp_path):
+    options = [
+        "--budget",
+        "2",
+        "--n0",
+        "1",
+        "--agent",
+        IID_AGENT,
+        "--runs-dir",
+        str(tmp_path),
+        "--run-id",
+        "full",
+    ]
+    done = arbo_run(*TINY, *options, timeout=600)
+    assert done.returncode == 0, done.stderr
+    run = tmp_path / "full"
+    second = observations(run)[1]
+    with WorkspaceRepo(RunLayout(run)) as repo:
+        code = repo.read_file_at(second["commit"], "iteration_002/reward1.py")
+    assert "# found earlier rounds: [1]" in code  # the probe works: what the IID control hides is there
+
+
+def test_history_none_resets_the_workspace_under_a_live_session_between_its_rounds(tmp_path):
+    run = search(tmp_path, "iid-session", "--budget", "2", "--history", "none", "--schedule", "none")
+    lines = observations(run)
+    assert [(o["mode"], o["decision"] != "no_commit") for o in lines] == [("none", True), ("none", True)]
+    assert [e["round"] for e in journal(run) if e["event"] == "agent_started"] == [1]  # one session
+    layout = RunLayout(run)
+    with scored_commits(layout) as repo:
+        bootstrap = repo.bootstrap_sha
+        for o in lines:  # each round's commit grew from the bootstrap alone, not from the round before
+            assert o["parent"] == bootstrap
+            assert repo.read_file_at(o["commit"], f"iteration_{o['round']:03d}/reward1.py")
+    with WorkspaceRepo(layout) as repo:
+        assert lines[0]["commit"] not in {c.sha for c in repo.lineage().commits}
+    assert "No result comes back" in (run / "host" / "logs" / "round_001.prompt.md").read_text()
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""`arbo experiment run` end to end as a user runs it: 3 arms x 2 seeds on Reacher's quick profile, real
+"""`arbo experiment run` end to end as a user runs it: 4 arms x 2 seeds on Reacher's quick profile, real
 hosts, the real oracle and a real Chat Completions stand-in, each finished run's incumbent validated on
 a seed no search used; SIGKILLed half-way (some runs finished, one mid-round), resumed, then reported,
 and the report's numbers recomputed by hand from the logs and the validation records."""
@@ -27,14 +27,15 @@ from tests.test_openai_agent import KEY, KEY_VAR, MODEL
 pytestmark = [pytest.mark.mujoco, pytest.mark.e2e]
 
 ARBO = [sys.executable, "-m", "arbo_mcp.cli"]
-ARMS = ("scripted", "openai", "no-observations")
+ARMS = ("scripted", "openai", "no-observations", "iid")
 SEEDS = (0, 1)
 VALIDATE = (2,)
 BUDGET = 1
 
 
 def spec_text(url: str) -> str:
-    # The third arm is the issue's: `openai` with the history ablated to the bounded context.
+    # The third arm is `openai` with the history ablated to the bounded context; the fourth the IID
+    # control, `openai` shown nothing of any earlier round.
     return f"""
 name = "e2e"
 task = "reacher"
@@ -60,6 +61,13 @@ model = "{MODEL}"
 base_url = "{url}"
 api_key_env = "{KEY_VAR}"
 history = "no-observations"
+
+[arms.iid]
+agent = "openai"
+model = "{MODEL}"
+base_url = "{url}"
+api_key_env = "{KEY_VAR}"
+history = "none"
 """
 
 
@@ -152,15 +160,18 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
 
     again = subprocess.run(command, cwd=ROOT, env=env, capture_output=True, text=True, timeout=1200)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert "all 6 runs finished and validated" in again.stderr
+    assert f"all {len(runs)} runs finished and validated" in again.stderr
 
     for key, root in runs.items():
         observed = lines(root)
         assert [o["samples_used"] for o in observed] == [1], key
         # The arm's switch reached its runs: frozen in run.toml, and no observation mirror in the workspace.
-        ablated = key[0] == "no-observations"
-        assert ('history = "no-observations"' in (root / "run.toml").read_text()) == ablated, key
-        assert (root / "workspace" / ".arbo_history" / "observations.jsonl").exists() != ablated, key
+        history = {"no-observations": "no-observations", "iid": "none"}.get(key[0], "full")
+        assert f'history = "{history}"' in (root / "run.toml").read_text(), key
+        mirrored = (root / "workspace" / ".arbo_history" / "observations.jsonl").exists()
+        assert mirrored == (history == "full"), key
+        # The IID control's rounds are kept by the host, outside the workspace the agent sees.
+        assert (root / "host" / "rounds.git" / "refs" / "rounds").is_dir() == (key[0] == "iid"), key
         ObservationLog(root / "host" / "observations.jsonl").verify()
         log = (root / "host" / "observations.jsonl").read_bytes()
         if key in before:  # resumed, never replayed: what was there is still there, unchanged
@@ -178,14 +189,14 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
         [*ARBO, "experiment", "status", str(layout.root)], cwd=ROOT, capture_output=True, text=True
     )
     assert status.returncode == 0, status.stderr
-    assert "6/6 runs finished" in status.stdout
-    assert status.stdout.count("finished") >= 6
+    assert f"{len(runs)}/{len(runs)} runs finished" in status.stdout
+    assert status.stdout.count("finished") >= len(runs)
     listed = subprocess.run(
         [*ARBO, "experiment", "status", "--json", str(layout.root)], cwd=ROOT, capture_output=True, text=True
     )
     assert listed.returncode == 0, listed.stderr
     listing = json.loads(listed.stdout)
-    assert listing["finished"] == 6
+    assert listing["finished"] == len(runs)
     assert not listing["runner_alive"]
     assert {(r["arm"], r["seed"]) for r in listing["runs"]} == set(runs)
     for row in listing["runs"]:

@@ -92,8 +92,11 @@ def run(
         raise click.ClickException(str(exc)) from None
     err.print(f"run [bold]{root}[/]")
     err.print(_isolation_line(host.config))
-    if warning := never_exploits(
-        host.config.schedule, host.config.budget, host.config.n_max, host.config.max_attempts
+    # (Under --history none ψ reads no results and so never exploits, whatever the budget.)
+    if host.variant.results_shown and (
+        warning := never_exploits(
+            host.config.schedule, host.config.budget, host.config.n_max, host.config.max_attempts
+        )
     ):
         err.print(warning, highlight=False)
     if host.variant != Variant():
