@@ -27,7 +27,7 @@ from arbo_mcp.host.round_progress import RoundProgress
 from arbo_mcp.server import build_server
 from arbo_mcp.workspace import ObservationLog, WorkspaceRepo, read_round
 from arbo_mcp.workspace.round_archive import RoundArchive, scored_commits
-from arbo_mcp.workspace.untrusted import MAX_DEPTH
+from arbo_mcp.workspace.untrusted import MAX_DEPTH, empty_folder
 
 pytestmark = pytest.mark.anyio
 
@@ -155,6 +155,26 @@ def test_the_reset_removes_whatever_a_shell_agent_left_and_follows_no_link(iid_r
     assert (outside / "kept" / "file").read_text() == "the host's\n"
     assert sorted(p.name for p in iid_run.layout.host.iterdir() if p.name.startswith("fresh-")) == []
     assert json.loads(iid_run.layout.task_facts.read_text())["task_id"] == "toy-reach"
+
+
+def test_a_reset_the_host_died_in_is_done_again_on_resume(iid_run):
+    layout = iid_run.layout
+    empty_folder(layout.workspace)  # the host was killed after emptying the workspace, before the copy
+    with scored_commits(layout) as repo:  # what a resumed host reads its bootstrap from
+        assert repo.bootstrap_sha == iid_run.bootstrap
+    FreshWorkspace(layout, iid_run.bootstrap, toy_facts()).reset()
+    with WorkspaceRepo(layout) as repo:
+        assert repo.branch_heads() == {"main": iid_run.bootstrap}
+
+
+def test_an_archive_left_unfinished_by_a_crash_is_made_again_whole(tmp_path):
+    run = build_marked_run(tmp_path / "run", "full")
+    unfinished = run.layout.host / ".rounds.git.unfinished"
+    unfinished.mkdir()
+    (unfinished / "HEAD").write_text("ref: refs/heads/main\n")  # made, and the push never came
+    FreshWorkspace(run.layout, run.bootstrap, toy_facts()).reset()
+    assert not unfinished.exists()
+    assert git(run.layout.round_archive, "rev-parse", "refs/heads/main").strip() == run.bootstrap
 
 
 def test_an_archive_whose_main_was_changed_stops_the_reset_with_a_sentence(iid_run):

@@ -77,6 +77,7 @@ from arbo_mcp.workspace import (
     line_hash,
     write_round,
 )
+from arbo_mcp.workspace.round_archive import scored_commits
 from arbo_mcp.workspace.steering import schedule_plan, steering_prompt
 from tasks.rollout import view_of
 
@@ -119,7 +120,8 @@ class Host:
         self.sessions = Sessions(self.config.agent, self.layout, self._journal, self._event)
         self.log = ObservationLog(self.layout.observations)
         self.observations = self.log.read()
-        with WorkspaceRepo(self.layout) as repo:
+        # (Under --history none from the round archive: a crash may have left the workspace mid-reset.)
+        with scored_commits(self.layout) as repo:
             self.bootstrap_sha = repo.bootstrap_sha
         # --history none: each round's workspace is a fresh copy of the bootstrap, the rounds archived.
         self.fresh = (

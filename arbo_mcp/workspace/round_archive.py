@@ -40,13 +40,18 @@ class RoundArchive:
         self.path = Path(path)
 
     def exists(self) -> bool:
-        return (self.path / "HEAD").is_file()
+        return self.path.is_dir()
 
     def create(self, workspace: WorkspaceRepo, bootstrap_sha: str) -> None:
-        """Make the archive, holding the workspace's bootstrap commit on `main`."""
-        with _open_repo(self.path, create=True, bare=True) as repo:
+        """Make the archive, holding the workspace's bootstrap commit on `main`: built beside its place and
+        renamed into it, so an archive that exists is whole (a crash leaves at most the unfinished one,
+        which the next try replaces)."""
+        unfinished = self.path.with_name(f".{self.path.name}.unfinished")
+        shutil.rmtree(unfinished, ignore_errors=True)
+        with _open_repo(unfinished, create=True, bare=True) as repo:
             repo.git.config("--local", "receive.fsckObjects", "true")
-        workspace.push(self.path, [f"{bootstrap_sha}:refs/heads/{MAIN}"])
+        workspace.push(unfinished, [f"{bootstrap_sha}:refs/heads/{MAIN}"])
+        unfinished.rename(self.path)
 
     def has_round(self, n: int) -> bool:
         """Round `n` is archived (its refs exist)."""
