@@ -4,7 +4,7 @@ Run:  /work/team/bin/measure-slot -n 2 .venv/bin/python benchmarks/ray_overhead.
           [--task reacher] [--profile quick] [--timesteps 30000] [--seed 0]
 
 Needs root (the cluster runs in a network namespace with only loopback: tests/ray_cluster.py) and
-the ray extra. Every side is a fresh interpreter calling `oracle.evaluate_batch` on Reacher's
+the ray extra. Every side is a fresh interpreter calling `oracle.executors.evaluate_batch` on Reacher's
 reference reward (and a reweighted copy of it, so that the pair is not deduplicated):
 
   local         the local executor, 1 candidate.
@@ -44,11 +44,12 @@ ROOT = Path(__file__).resolve().parent.parent
 def side(args: argparse.Namespace) -> None:
     import oracle
     import tasks
+    from oracle.executors import evaluate_batch, make_executor
 
     task = tasks.make(args.task)
     reference = tasks.reference_reward_file(task).read_text()
     pair = [("reward1.py", reference), ("reward2.py", reference.replace("-1.0 * float(", "-0.5 * float("))]
-    executor = oracle.make_executor(args.side)
+    executor = make_executor(args.side)
     started = time.monotonic()
     jobs = [
         oracle.CandidateJob(
@@ -61,7 +62,7 @@ def side(args: argparse.Namespace) -> None:
         )
         for file, code in pair[: args.count]
     ]
-    results = oracle.evaluate_batch(jobs, executor=executor)
+    results = evaluate_batch(jobs, executor=executor)
     wall = time.monotonic() - started
     own = resource.getrusage(resource.RUSAGE_SELF)
     child = resource.getrusage(resource.RUSAGE_CHILDREN)  # the Ray driver, or the local oracle's children

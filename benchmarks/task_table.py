@@ -20,6 +20,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 import oracle
 import tasks
+from oracle.executors import LocalExecutor, evaluate_batch
 
 
 def main() -> None:
@@ -69,7 +70,7 @@ def main() -> None:
             )
             for file, code in candidates
         ]
-        results = oracle.evaluate_batch(jobs, progress=progress, executor=oracle.LocalExecutor(args.workers))
+        results = evaluate_batch(jobs, progress=progress, executor=LocalExecutor(args.workers))
     key = task.spec.metric.key
     print(f"| reward | {key} (best checkpoint) | at timestep | {key} final | wall time per candidate |")
     print("|---|---|---|---|---|")

@@ -1,9 +1,14 @@
-"""The trusted oracle: train a candidate reward in a sandbox, score it with the task's fixed metric."""
+"""The trusted oracle: train a candidate reward in a sandbox, score it with the task's fixed metric.
+
+This root is the oracle's core: one candidate (`evaluate(job)`), its job, result, cache and stopping
+rules. Where a round's candidates train, and the batch over them, is the layer above:
+`oracle.executors` (`evaluate_batch`, `make_executor`, `LocalExecutor`) imports this core, and the core
+never imports it.
+"""
 
 from oracle.cache import ResultCache
 from oracle.errors import CandidateFailure, FailureKind, OracleError
 from oracle.evaluation import evaluate
-from oracle.executors import Executor, LocalExecutor, evaluate_batch, make_executor
 from oracle.gates import STOP_RULES, Pruning, StopRule, fully_trained_curves
 from oracle.job import CandidateJob, Progress
 from oracle.normalise import code_sha, normalised_code
@@ -17,9 +22,7 @@ __all__ = [
     "CandidateFailure",
     "CandidateJob",
     "CandidateResult",
-    "Executor",
     "FailureKind",
-    "LocalExecutor",
     "OracleError",
     "Progress",
     "Pruning",
@@ -30,9 +33,7 @@ __all__ = [
     "StopRules",
     "code_sha",
     "evaluate",
-    "evaluate_batch",
     "fully_trained_curves",
-    "make_executor",
     "namespaces_available",
     "normalised_code",
 ]

@@ -299,14 +299,6 @@ TRUSTED_PACKAGES = (
     "oracle.executors",
 )
 """The packages whose import graph must be acyclic; a module belongs to the longest one it lies in."""
-PENDING_EDGES = {
-    ("oracle", "oracle.executors"): "the oracle's root (oracle/__init__.py) and evaluate_batch "
-    "(oracle/batch.py) import the executors, which import the oracle's evaluation, results and "
-    "recording: the executors layer above the oracle's core, so the core's imports of them go (the "
-    "oracle's refactor into evaluate(job), issue 22 section 1)",
-}
-"""Edges of today's graph that close a cycle and that work in progress removes: each is named, and its
-own strict xfail below fails the day it is gone, so that its entry here goes too."""
 
 
 def package_node(name: str) -> str | None:
@@ -351,9 +343,13 @@ def test_the_cycle_finder_names_every_package_of_a_cycle_and_nothing_outside_it(
 
 def test_the_trusted_packages_import_one_another_without_a_cycle():
     graph = package_graph()
-    # The graph is read from the real source: these edges are the host's design, not an accident.
-    assert {("arbo_mcp.host", "arbo_mcp.host.agents"), ("arbo_mcp.host", "oracle")} <= set(graph)
-    found = cycles(set(graph) - set(PENDING_EDGES))
+    # The graph is read from the real source: these edges are the design, not an accident.
+    assert {
+        ("arbo_mcp.host", "arbo_mcp.host.agents"),
+        ("arbo_mcp.host", "oracle"),
+        ("oracle.executors", "oracle"),
+    } <= set(graph)
+    found = cycles(set(graph))
     where = {edge: graph[edge] for edge in graph if any(set(edge) <= set(c) for c in found)}
     assert found == [], where
 
@@ -362,12 +358,7 @@ def test_the_agent_launch_never_imports_the_rest_of_the_host():
     assert package_graph().get(("arbo_mcp.host.agents", "arbo_mcp.host")) is None
 
 
-@pytest.mark.parametrize(
-    "edge",
-    [
-        pytest.param(edge, marks=pytest.mark.xfail(strict=True, reason=why), id=f"{edge[0]}->{edge[1]}")
-        for edge, why in PENDING_EDGES.items()
-    ],
-)
-def test_no_pending_edge_is_left(edge):
-    assert package_graph().get(edge) is None
+def test_the_oracles_core_never_imports_its_executors():
+    """The executors layer above the core (evaluate, the job, the result): `oracle.executors` is where
+    the batch and the executors are imported from, never re-exported by the oracle's root."""
+    assert package_graph().get(("oracle", "oracle.executors")) is None

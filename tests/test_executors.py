@@ -245,16 +245,16 @@ def test_the_executor_is_not_frozen_into_the_run_configuration():
 @pytest.mark.mujoco
 def test_the_cache_is_read_on_the_host_before_anything_is_dispatched(tmp_path: Path):
     import oracle
-    from oracle.executors import RayExecutor
+    from oracle.executors import RayExecutor, evaluate_batch
 
     reference = (ROOT / "tasks" / "reacher" / "reference_reward.py").read_text()
     cache = oracle.ResultCache(tmp_path / "cache")
-    [first] = oracle.evaluate_batch(jobs_of("reacher", [("r1.py", reference)]), cache=cache)
+    [first] = evaluate_batch(jobs_of("reacher", [("r1.py", reference)]), cache=cache)
     assert first.ok
     assert first.executor == "local"
     # No cluster answers at this address: the second batch must not need one.
     nowhere = RayExecutor("127.0.0.1:9", reconnect_timeout=0)
-    [again] = oracle.evaluate_batch(
+    [again] = evaluate_batch(
         jobs_of("reacher", [("iteration_002/r1.py", reference)]), cache=cache, executor=nowhere
     )
     assert again.duplicate

@@ -7,6 +7,7 @@ import threading
 import pytest
 
 import oracle
+from oracle.executors import LocalExecutor, evaluate_batch
 from tests.conftest import REFERENCE, SPARSE, jobs_of, quick
 
 pytestmark = pytest.mark.mujoco
@@ -85,8 +86,8 @@ def test_a_batch_trains_its_candidates_concurrently_and_dedupes_within_itself():
 
     candidates = [("r1.py", REFERENCE), ("r2.py", SPARSE), ("r3.py", "# a copy\n" + REFERENCE)]
     # 12 rollouts each rather than quick's 4, so a slow process start cannot hide the overlap.
-    results = oracle.evaluate_batch(
-        jobs_of("reacher", candidates, timesteps=6144), progress=progress, executor=oracle.LocalExecutor(2)
+    results = evaluate_batch(
+        jobs_of("reacher", candidates, timesteps=6144), progress=progress, executor=LocalExecutor(2)
     )
     assert [r.file for r in results] == ["r1.py", "r2.py", "r3.py"]
     assert all(r.error is None for r in results)
@@ -106,4 +107,4 @@ def test_a_bad_invocation_raises_before_anything_trains():
             oracle.CandidateJob(task_id="reacher", code=REFERENCE, file="r.py", seed=0, profile="huge")
         )
     with pytest.raises(KeyError, match="unknown task"):
-        oracle.evaluate_batch(jobs_of("no-such-task", [("r.py", REFERENCE)]))
+        evaluate_batch(jobs_of("no-such-task", [("r.py", REFERENCE)]))

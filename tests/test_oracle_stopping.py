@@ -10,6 +10,7 @@ from __future__ import annotations
 import pytest
 
 import oracle
+from oracle.executors import LocalExecutor, evaluate_batch
 from oracle.gates import Decision, HalvingGate, Pruning
 from oracle.stopping import StopRules, Verdict, halving_verdicts
 from tests.conftest import REFERENCE, SPARSE, TIGHT, jobs_of, needs_namespaces, quick
@@ -106,9 +107,7 @@ def test_without_a_gate_a_result_says_what_it_cost_and_that_it_was_not_stopped(r
 def halved() -> list[oracle.CandidateResult]:
     """Reference and sparse rewards in one batch of the local executor, halving without a margin."""
     jobs = jobs_of("reacher", [("reference_reward.py", REFERENCE), ("sparse_reward.py", SPARSE)], seed=1)
-    return oracle.evaluate_batch(
-        jobs, executor=oracle.LocalExecutor(2), pruning=Pruning("halving", rules=PLAIN)
-    )
+    return evaluate_batch(jobs, executor=LocalExecutor(2), pruning=Pruning("halving", rules=PLAIN))
 
 
 @pytest.mark.mujoco
@@ -133,9 +132,7 @@ def test_a_candidate_printing_fake_scores_and_writing_files_is_stopped_as_its_or
     # faker's lines and files go where it can reach. The decision must be the one the rule makes on the
     # scores the clean scorer computed, which are its honest twin's (the same rewards, the same seed).
     jobs = jobs_of("reacher", [("reference_reward.py", REFERENCE), ("faker.py", FAKER)], seed=1)
-    kept, faker = oracle.evaluate_batch(
-        jobs, executor=oracle.LocalExecutor(1), pruning=Pruning("halving", rules=PLAIN)
-    )
+    kept, faker = evaluate_batch(jobs, executor=LocalExecutor(1), pruning=Pruning("halving", rules=PLAIN))
     twin = halved[1]
     assert faker.ok, faker.error
     assert '"event": "scored", "timesteps": 1024, "value": 1.0' in faker.train_log  # it did print them
@@ -152,8 +149,8 @@ def test_a_candidate_printing_fake_scores_and_writing_files_is_stopped_as_its_or
 def test_a_candidate_that_fails_before_the_rung_does_not_hold_the_others_at_it():
     broken = "def compute_reward(state, action):\n    raise ValueError('no reward today')\n"
     jobs = jobs_of("reacher", [("reference_reward.py", REFERENCE), ("broken.py", broken)], limits=TIGHT)
-    reference, failed = oracle.evaluate_batch(
-        jobs, executor=oracle.LocalExecutor(2), pruning=Pruning("halving", rules=PLAIN)
+    reference, failed = evaluate_batch(
+        jobs, executor=LocalExecutor(2), pruning=Pruning("halving", rules=PLAIN)
     )
     assert failed.error.kind == "exception"
     assert failed.stopped_at is None
@@ -166,7 +163,7 @@ def test_a_candidate_that_fails_before_the_rung_does_not_hold_the_others_at_it()
 def test_the_median_rule_stops_a_candidate_below_earlier_rounds_fully_trained_ones():
     earlier = ((0.5, 0.6), (0.6, 0.7), (0.7, 0.8))  # three fully trained candidates that improved alike
     [job] = jobs_of("reacher", [("sparse_reward.py", SPARSE)], seed=1)
-    [result] = oracle.evaluate_batch([job], pruning=Pruning("median", history=earlier))
+    [result] = evaluate_batch([job], pruning=Pruning("median", history=earlier))
     assert (result.stopped_at, result.stop_rule) == (1024, "median")
     assert "below the median 0.6 of 3 fully trained candidates" in result.stop_reason
 

@@ -365,14 +365,14 @@ def test_halving_stops_a_remote_candidate_at_a_rung_with_more_candidates_than_th
         textwrap.dedent(f"""
         import json
         import oracle
-        from oracle.executors import RayExecutor
+        from oracle.executors import RayExecutor, evaluate_batch
         from oracle.gates import Pruning
         from oracle.stopping import StopRules
         rewards = {{"reward1.py": {REFERENCE!r}, "reward2.py": {VARIANT!r}, "reward3.py": {SPARSE!r}}}
         jobs = [oracle.CandidateJob(task_id="reacher", code=c, file=f, seed=1, profile="quick")
                 for f, c in rewards.items()]
         plain = Pruning("halving", rules=StopRules(kappa=0.0, min_history=0))
-        results = oracle.evaluate_batch(jobs, executor=RayExecutor(), pruning=plain)
+        results = evaluate_batch(jobs, executor=RayExecutor(), pruning=plain)
         print(json.dumps([json.loads(r.model_dump_json()) for r in results]))
         """)
     )

@@ -12,6 +12,7 @@ import pytest
 
 import oracle
 import tasks
+from oracle.executors import LocalExecutor, evaluate_batch
 from tasks.grid_case14 import env as doc
 from tasks.grid_case14 import score_record
 from tasks.spec import HELD_OUT_SEED_BASE
@@ -309,9 +310,9 @@ def test_the_quick_profile_trains_through_the_oracle_and_scores_held_out_windows
 def test_two_grid_candidates_train_in_parallel_and_the_reference_gets_what_it_gets_alone(reference_alone):
     """Each candidate has its own learner process (and Grid2Op env); training two at once changes
     neither: the reference comes back with exactly its score alone, the other reward with its own terms."""
-    together = oracle.evaluate_batch(
+    together = evaluate_batch(
         jobs_of(TASK, [("reference_reward.py", REFERENCE), ("cost_reward.py", COST_REWARD)]),
-        executor=oracle.LocalExecutor(2),
+        executor=LocalExecutor(2),
     )
     assert all(r.ok for r in together), [r.error for r in together]
     reference, cost = together

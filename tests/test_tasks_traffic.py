@@ -12,6 +12,7 @@ import pytest
 
 import oracle
 import tasks
+from oracle.executors import LocalExecutor, evaluate_batch
 from tasks.traffic import env as traffic_env
 from tasks.traffic.networks import TINY, generate_tiny, sumo_home
 from tasks.traffic.simulation import fixed_time_tripinfo
@@ -129,9 +130,9 @@ def test_the_tiny_task_trains_through_the_oracle_and_scores_its_best_training_ep
 def test_two_sumo_candidates_train_in_parallel_without_interfering(reference_alone):
     """libsumo holds one simulation per process: each candidate gets its own learner process, so training
     two at once gives the reference exactly the result it gets alone."""
-    together = oracle.evaluate_batch(
+    together = evaluate_batch(
         jobs_of("traffic-tiny", [("reference_reward.py", REFERENCE), ("queue_reward.py", QUEUE_REWARD)]),
-        executor=oracle.LocalExecutor(2),
+        executor=LocalExecutor(2),
     )
     assert all(r.ok for r in together), [r.error for r in together]
     reference, queue = together

@@ -137,7 +137,6 @@ def evaluate(
     of the Ray cluster (docs/cluster.md); the record's `executor` says which.
     """
     import oracle
-    from oracle.errors import ExecutorUnavailable
 
     the_task = _task(task_id)
     spec = the_task.spec
@@ -145,24 +144,13 @@ def evaluate(
         raise click.BadParameter(
             f"task {task_id!r} has profiles {', '.join(spec.profiles)}", param_hint="--profile"
         )
-    try:
-        code = file.read_text()
-    except UnicodeDecodeError:
-        raise click.BadParameter(f"{file} is not a UTF-8 text file", param_hint="FILE") from None
+    code = _read_candidate(file)
     total = timesteps or spec.profiles[profile].timesteps
-    columns = (
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("eta"),
-        TimeRemainingColumn(),
-    )
     with (
         evaluation_recording(
             recording, rerun, file.name, spec.metric.key, view_of(the_task)
         ) as spec_of_recording,
-        Progress(*columns, console=err, transient=True) as bar,
+        Progress(*_progress_columns(), console=err, transient=True) as bar,
     ):
         training = bar.add_task(f"training {file.name}", total=total)
         candidate = oracle.CandidateJob(
@@ -174,31 +162,58 @@ def evaluate(
             timesteps=timesteps,
             recording=spec_of_recording,
         )
-        common = {
-            "cache": oracle.ResultCache(cache) if cache else None,
-            "progress": lambda _, done, _total: bar.update(training, completed=done),
-        }
-        if executor.kind == "local":
-            result = oracle.evaluate(candidate, **common)
-        else:
-            try:
-                [result] = oracle.evaluate_batch(
-                    [candidate],
-                    executor=oracle.make_executor(
-                        executor.kind,
-                        address=executor.ray_address,
-                        reconnect_timeout=executor.reconnect_timeout,
-                    ),
-                    **common,
-                )
-            except ExecutorUnavailable as exc:
-                raise click.ClickException(
-                    f"{exc}; nothing was recorded: run the same command once a cluster answers"
-                ) from None
+        result = _evaluate_on(
+            executor,
+            candidate,
+            cache=oracle.ResultCache(cache) if cache else None,
+            progress=lambda _, done, _total: bar.update(training, completed=done),
+        )
     if as_json:
         sys.stdout.write(result.model_dump_json() + "\n")
         return
     _print_result(result, spec.metric.key)
+
+
+def _read_candidate(file: Path) -> str:
+    try:
+        return file.read_text()
+    except UnicodeDecodeError:
+        raise click.BadParameter(f"{file} is not a UTF-8 text file", param_hint="FILE") from None
+
+
+def _progress_columns() -> tuple:
+    return (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+    )
+
+
+def _evaluate_on(executor: ExecutorOptions, candidate, *, cache, progress):
+    """The candidate's result: trained here, or as a batch of one on the executor `executor` names."""
+    import oracle
+    from oracle.errors import ExecutorUnavailable
+    from oracle.executors import evaluate_batch, make_executor
+
+    if executor.kind == "local":
+        return oracle.evaluate(candidate, cache=cache, progress=progress)
+    try:
+        [result] = evaluate_batch(
+            [candidate],
+            executor=make_executor(
+                executor.kind, address=executor.ray_address, reconnect_timeout=executor.reconnect_timeout
+            ),
+            cache=cache,
+            progress=progress,
+        )
+    except ExecutorUnavailable as exc:
+        raise click.ClickException(
+            f"{exc}; nothing was recorded: run the same command once a cluster answers"
+        ) from None
+    return result
 
 
 def _print_result(result, key: str) -> None:

@@ -90,6 +90,7 @@ class RoundEvaluator:
     def oracle_batch(self, n: int, batch: list[tuple[str, str]], cache: Any, progress: Progress) -> list[Any]:
         """The one call into the oracle: train and score `batch`, the cache around it."""
         import oracle
+        from oracle.executors import evaluate_batch
 
         config = self.config
         jobs = [
@@ -103,14 +104,14 @@ class RoundEvaluator:
             )
             for file, code in batch
         ]
-        return oracle.evaluate_batch(jobs, cache=cache, progress=progress, executor=self._executor(n))
+        return evaluate_batch(jobs, cache=cache, progress=progress, executor=self._executor(n))
 
     def _executor(self, n: int) -> Any:
-        import oracle
+        from oracle.executors import make_executor
 
         if self.executor.kind == "local":
             return None  # evaluate_batch's own pool
-        return oracle.make_executor(
+        return make_executor(
             self.executor.kind,
             address=self.executor.ray_address,
             log_path=self.layout.logs / "ray-driver.log",

@@ -322,6 +322,7 @@ def _train_on(job: _Job, seeds: list[int], options: ExecutorOptions) -> list[_Tr
     """Every seed at once on the executor `options` names (a Ray cluster: it places them)."""
     import oracle
     from oracle.errors import ExecutorUnavailable
+    from oracle.executors import make_executor
 
     if not seeds:
         return []
@@ -333,7 +334,7 @@ def _train_on(job: _Job, seeds: list[int], options: ExecutorOptions) -> list[_Tr
         for s in seeds
     ]
     try:
-        executor = oracle.make_executor(
+        executor = make_executor(
             options.kind, address=options.ray_address, reconnect_timeout=options.reconnect_timeout
         )
         results = executor.run(jobs)
