@@ -8,11 +8,16 @@ import re
 import pytest
 from test_prompts import OBSERVATION_FIELDS, ROUND, TASK
 
-from arbo_mcp.workspace.prompts import render_instruction, render_session_prompt, render_task_prompt
+from arbo_mcp.workspace.prompts import (
+    RoundFacts,
+    render_instruction,
+    render_session_prompt,
+    render_task_prompt,
+)
 from arbo_mcp.workspace.variants import HISTORIES, Variant
 
+TASK_PROMPT = "# Task: reacher-test\n"
 SESSION = {
-    "task_prompt": "# Task: reacher-test\n",
     "candidate_dir": "iteration_003",
     "acceptance_key": "success_rate",
     "n_max": 7,
@@ -30,14 +35,14 @@ def no_template_syntax(text: str) -> bool:
 
 @pytest.mark.parametrize("history", [h for h in HISTORIES if h != "none"])
 def test_every_history_that_shows_results_keeps_the_published_field_names(history):
-    text = render_instruction(**ROUND, variant=Variant(history=history))
+    text = render_instruction(RoundFacts(**ROUND), variant=Variant(history=history))
     for field in OBSERVATION_FIELDS:
         assert f"`{field}`" in text, field
     assert no_template_syntax(text)
 
 
 def test_the_iid_control_says_nothing_of_earlier_rounds_an_incumbent_or_notes():
-    text = render_instruction(**ROUND, variant=Variant(history="none"))
+    text = render_instruction(RoundFacts(**ROUND), variant=Variant(history="none"))
     assert "## No history" in text
     assert "every round's workspace is a fresh copy of the bootstrap commit" in text
     assert "`iteration_012/`: this round's folder, the only one" in text
@@ -59,7 +64,7 @@ def test_the_iid_controls_task_prompt_says_no_result_is_shown():
 
 
 def test_without_a_belief_the_instruction_has_no_analysis_and_three_steps():
-    text = render_instruction(**ROUND, variant=Variant(history="no-belief"))
+    text = render_instruction(RoundFacts(**ROUND), variant=Variant(history="no-belief"))
     assert "analysis" not in text
     assert "record your reasoning" not in text
     assert "3. Call `commit_round` exactly once. It records this round's folder in a single commit" in text
@@ -67,7 +72,7 @@ def test_without_a_belief_the_instruction_has_no_analysis_and_three_steps():
 
 
 def test_without_observations_the_instruction_points_to_the_last_round_and_no_log():
-    text = render_instruction(**ROUND, variant=Variant(history="no-observations"))
+    text = render_instruction(RoundFacts(**ROUND), variant=Variant(history="no-observations"))
     assert ".arbo_history" not in text
     assert "`last_round`" in text
     assert "Earlier rounds are not shown again." in text
@@ -78,7 +83,7 @@ def test_without_observations_the_instruction_points_to_the_last_round_and_no_lo
     ("history", "words"), [("retrieval-embed", "TF-IDF"), ("retrieval-ga", "Generative Agents")]
 )
 def test_the_retrieval_instructions_say_how_observations_are_selected(history, words):
-    text = render_instruction(**ROUND, variant=Variant(history=history))
+    text = render_instruction(RoundFacts(**ROUND), variant=Variant(history=history))
     assert "`retrieve_history(query, k)`" in text
     assert words in text
     assert ".arbo_history" not in text
@@ -92,7 +97,7 @@ def test_the_task_prompt_says_where_the_budget_and_the_metric_summaries_are_show
 
 
 def test_the_session_prompt_holds_the_task_budget_and_tools_and_nothing_of_the_method():
-    text = render_session_prompt(**SESSION)
+    text = render_session_prompt(RoundFacts(**SESSION), TASK_PROMPT)
     for value in (
         "61 samples",
         "23",
@@ -118,9 +123,11 @@ def test_the_session_prompt_holds_the_task_budget_and_tools_and_nothing_of_the_m
     ],
 )
 def test_the_session_prompt_says_where_results_come_back_in_each_history(history, where):
-    assert where in render_session_prompt(**SESSION, variant=Variant(history=history, schedule="none"))
+    assert where in render_session_prompt(
+        RoundFacts(**SESSION), TASK_PROMPT, variant=Variant(history=history, schedule="none")
+    )
 
 
 def test_a_schedule_without_steering_has_no_instruction():
     with pytest.raises(ValueError, match="session prompt"):
-        render_instruction(**ROUND, variant=Variant(schedule="none"))
+        render_instruction(RoundFacts(**ROUND), variant=Variant(schedule="none"))

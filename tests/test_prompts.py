@@ -13,6 +13,7 @@ from arbo_mcp.host.schedule import ScheduleConfig
 from arbo_mcp.workspace import ReferenceSpread, TaskFacts, TrainingFacts, WorldFact, prompts
 from arbo_mcp.workspace.prompts import (
     Incumbent,
+    RoundFacts,
     render_instruction,
     render_round_prompt,
     render_task_prompt,
@@ -116,10 +117,8 @@ WRITE_TOOLS = [
 
 
 def round_prompt(mode: str = "exploit", **changes) -> str:
-    values = {**ROUND, **changes}
-    return render_round_prompt(
-        task_prompt=render_task_prompt(**TASK), mode=mode, bootstrap_sha=BOOTSTRAP, **values
-    )
+    facts = RoundFacts(**{**ROUND, **changes})
+    return render_round_prompt(facts, render_task_prompt(**TASK), mode=mode, bootstrap_sha=BOOTSTRAP)
 
 
 def has_placeholder(text: str) -> bool:
@@ -203,7 +202,7 @@ def test_the_task_prompt_names_the_metric_summaries_of_the_observation_log():
 
 
 def test_the_instruction_fills_the_round_the_budget_and_the_incumbent():
-    text = render_instruction(**ROUND)
+    text = render_instruction(RoundFacts(**ROUND))
     assert "round: 12" in text
     assert "`iteration_012`" in text
     assert "38 of 61" in text
@@ -214,20 +213,20 @@ def test_the_instruction_fills_the_round_the_budget_and_the_incumbent():
 
 
 def test_the_instruction_says_when_there_is_no_incumbent_yet():
-    text = render_instruction(**{**ROUND, "incumbent": None})
+    text = render_instruction(RoundFacts(**{**ROUND, "incumbent": None}))
     assert "incumbent: none yet" in text
     assert not has_placeholder(text)
 
 
 def test_the_instruction_shows_a_deadline_only_when_there_is_one():
-    assert "deadline" not in render_instruction(**ROUND)
-    text = render_instruction(**ROUND, deadline="2026-03-01T12:00:00Z")
+    assert "deadline" not in render_instruction(RoundFacts(**ROUND))
+    text = render_instruction(RoundFacts(**ROUND, deadline="2026-03-01T12:00:00Z"))
     assert "deadline: 2026-03-01T12:00:00Z" in text
     assert not has_placeholder(text)
 
 
 def test_the_instruction_describes_the_observation_log_with_the_published_field_names():
-    text = render_instruction(**ROUND)
+    text = render_instruction(RoundFacts(**ROUND))
     for field in OBSERVATION_FIELDS:
         assert f"`{field}`" in text, field
     for value in ("accepted", "rejected", "no_commit", "explore", "exploit"):
@@ -238,13 +237,13 @@ def test_the_instruction_describes_the_observation_log_with_the_published_field_
 
 
 def test_the_instruction_names_every_tool_of_the_server():
-    text = render_instruction(**ROUND)
+    text = render_instruction(RoundFacts(**ROUND))
     for tool in READ_TOOLS + WRITE_TOOLS:
         assert f"`{tool}`" in text, tool
 
 
 def test_the_instruction_asks_for_exactly_one_commit_and_one_hypothesis_per_candidate():
-    text = render_instruction(**ROUND)
+    text = render_instruction(RoundFacts(**ROUND))
     assert "`commit_round` exactly once" in text
     assert "one hypothesis per" in text
 
@@ -318,7 +317,7 @@ def test_an_unknown_mode_is_refused():
 @pytest.mark.parametrize("mode", ["explore", "exploit"])
 def test_the_round_prompt_holds_instruction_task_prompt_and_steering_prompt_in_that_order(mode):
     text = round_prompt(mode)
-    instruction = render_instruction(**ROUND).strip()
+    instruction = render_instruction(RoundFacts(**ROUND)).strip()
     task = render_task_prompt(**TASK).strip()
     steering = steering_prompt(mode, bootstrap_sha=BOOTSTRAP).strip()
     assert text.index(instruction) < text.index(task) < text.index(steering)
@@ -361,7 +360,7 @@ def test_braces_in_the_task_texts_pass_through_unchanged():
 )
 def test_impossible_round_values_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
-        render_instruction(**{**ROUND, field: value})
+        RoundFacts(**{**ROUND, field: value})
 
 
 def imports_of(module) -> set[str]:
@@ -377,12 +376,20 @@ def imports_of(module) -> set[str]:
 
 def test_the_prompts_modules_import_only_the_standard_library_pydantic_and_each_other():
     from arbo_mcp.shared import atomic, vocabulary
-    from arbo_mcp.workspace import steering, task_facts, task_prompt, variants
+    from arbo_mcp.workspace import (
+        instruction,
+        round_facts,
+        session_brief,
+        steering,
+        task_facts,
+        task_prompt,
+        variants,
+    )
 
+    parts = (instruction, round_facts, session_brief, steering, task_facts, task_prompt, variants)
     allowed = set(sys.stdlib_module_names) | {"__future__", "pydantic"}
-    ours = {f"arbo_mcp.workspace.{m}" for m in ("variants", "task_prompt", "task_facts", "steering")}
-    ours |= {"arbo_mcp.shared.atomic", "arbo_mcp.shared.vocabulary"}
-    for module in (prompts, task_prompt, task_facts, atomic, vocabulary, steering):
+    ours = {module.__name__ for module in (prompts, *parts, atomic, vocabulary)}
+    for module in (prompts, *parts, atomic, vocabulary):
         imported = imports_of(module)
         assert {m.split(".")[0] for m in imported - ours} <= allowed, (module.__name__, imported - ours)
     assert {m.split(".")[0] for m in imports_of(variants)} <= allowed
@@ -418,11 +425,6 @@ def test_a_published_round_renders_the_same_prompt_as_its_values():
     )
     task_prompt = render_task_prompt(**TASK)
     values = {**ROUND, "incumbent": Incumbent(file=INCUMBENT.file, score=INCUMBENT.score, commit=BOOTSTRAP)}
-    expected = render_round_prompt(
-        task_prompt=task_prompt,
-        mode="exploit",
-        bootstrap_sha=BOOTSTRAP,
-        **values,
-        deadline="2026-03-01T12:00:00+00:00",
-    )
+    facts = RoundFacts(**values, deadline="2026-03-01T12:00:00+00:00")
+    expected = render_round_prompt(facts, task_prompt, mode="exploit", bootstrap_sha=BOOTSTRAP)
     assert render_published_round(state, task_prompt, "success_rate") == expected

@@ -1,23 +1,30 @@
-"""The texts an agent reads each round: the instruction, the task prompt and the steering prompt.
+"""The texts an agent reads each round, whole: its parts rendered by one module each and joined here.
 
 They carry the protocol of the method's published prompts (branch discipline, one commit per round,
 budget and metric slots, the observation log's field names) restated for this project's MCP tools.
-Plain functions over plain values: this module imports only the standard library, so the MCP server
-can render the same texts the host hands to a per-round agent run.
+Plain functions over plain values: these modules import only the standard library and pydantic, so the
+MCP server renders the same texts the host hands to a per-round agent run.
 
-Public surface:
+The parts:
 
-- `INSTRUCTION_NAME`, `INSTRUCTION_DESCRIPTION`: the name and one-line summary of the instruction.
-- `IncumbentView`: what the prompts need to know about the incumbent (`file`, `score`, `commit`);
-  `Incumbent` is a ready-made frozen implementation.
-- `render_task_prompt(facts, ...)`: the task prompt (the contents of `TASK.md`), from `task_prompt.py`.
-- `steering_prompt(mode, bootstrap_sha=..., incumbent=..., plan=...)` (from `steering.py`): the guidance
-  of one round, saying whether there is an incumbent and what the schedule will do (`schedule_plan`).
-- `render_instruction(...)`: the agent's manual for one round, with the round's state filled in.
-- `render_round_prompt(...)`: instruction, task prompt and steering prompt joined: the whole input of a
+- the task prompt, `render_task_prompt(facts, ...)` (`task_prompt.py`): the contents of `TASK.md`;
+- the instruction, `render_instruction(round_facts, variant)` (`instruction.py`): the agent's manual
+  for one round, with the round's state filled in;
+- the steering prompt, `steering_prompt(mode, bootstrap_sha=..., incumbent=..., plan=...)`
+  (`steering.py`): the guidance of one round, saying whether there is an incumbent and what the
+  schedule will do (`schedule_plan`);
+- the session brief (`session_brief.py`): under the schedule `none`, the budget and how the tools
+  score a candidate, nothing of the method.
+
+The round's state the instruction and the brief fill in is one `RoundFacts` value (`round_facts.py`).
+Joined here:
+
+- `INSTRUCTION_NAME`, `INSTRUCTION_DESCRIPTION`: the name and one-line summary the server's prompt has.
+- `render_round_prompt(round_facts, task_prompt, mode=..., bootstrap_sha=...)`: instruction, task prompt and steering prompt: the whole input of a
   per-round agent run.
-- `render_session_prompt(...)`: under the schedule `none`, the whole input of the one agent run of the
-  search: the task prompt, the budget and how the tools score a candidate, nothing of the method.
+- `render_session_prompt(round_facts, task_prompt)`: session brief and task prompt: the whole input of the one agent run
+  of a search under the schedule `none`.
+- `render_published_round(state, ...)`: either of the two for a published round.json.
 
 Every renderer takes the run's `Variant` (default: the full method); the texts say only what the
 variant's server serves (docs/ablations.md).
@@ -25,11 +32,13 @@ variant's server serves (docs/ablations.md).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from datetime import datetime
 from typing import Protocol
 
 from arbo_mcp.shared.vocabulary import Steering
+from arbo_mcp.workspace.instruction import render_instruction
+from arbo_mcp.workspace.round_facts import Incumbent, RoundFacts
+from arbo_mcp.workspace.session_brief import render_session_brief
 from arbo_mcp.workspace.steering import IncumbentView, ScheduleView, schedule_plan, steering_prompt
 from arbo_mcp.workspace.task_prompt import render_task_prompt
 from arbo_mcp.workspace.variants import Variant
@@ -40,6 +49,7 @@ __all__ = [
     "Incumbent",
     "IncumbentView",
     "PublishedRound",
+    "RoundFacts",
     "ScheduleView",
     "render_instruction",
     "render_published_round",
@@ -61,395 +71,27 @@ _FULL = Variant()
 _STOCK = Variant(schedule="none")
 
 
-@dataclass(frozen=True)
-class Incumbent:
-    """A plain incumbent record."""
-
-    file: str
-    """Workspace path of the candidate file, e.g. `iteration_003/reward2.py`."""
-    score: float
-    """Its acceptance score."""
-    commit: str
-    """The commit that holds it."""
-
-
-_INSTRUCTION = """\
-# Reward design: round {round_number}
-
-You are the proposer in a search for a reward function. Each round you {read_history}write a batch \
-of candidate rewards for the task, {record_reasoning}and commit the batch once. A trusted host, which no tool of yours can reach, then trains one policy per candidate and \
-scores it with the task's fixed acceptance metric `{acceptance_key}`.
-
-## This round
-
-- round: {round_number}
-- candidate folder: `{candidate_dir}` (reward1.py .. rewardN.py, N between 1 and {n_max})
-- samples used: {samples_used} of {max_samples} (one per candidate file)
-- attempts used: {attempts_used} of {max_attempts} (one per round, committed or not)
-{incumbent}{deadline}
-## What a reward is for
-
-Your reward is a training signal and nothing more. The acceptance metric is fixed by the task: you \
-cannot edit it, and copying it into your reward is not the aim. A reward whose own value climbs while \
-`{acceptance_key}` stays flat is exactly the failure this search selects against.
-
-## The workspace
-
-- `env.py` (read-only): the whole task. It documents every state field your reward may read, with \
-names, shapes, frames and units, and it holds the code that computes `{acceptance_key}`.
-- `TASK.md`: the task prompt: description, reward contract, metric and budget.
-{iterations}
-{workspace_extra}
-Nothing outside {yours} is yours to change.
-
-{history_section}
-
-{recorded}
-
-## Reading the {what_is_read}
-
-These tools only read:
-
-{read_tools}
-
-Long listings come in pages: when a result says it was truncated, ask again with its cursor.
-
-## Writing the round
-
-{steps}
-
-Then stop and let the host evaluate. If your session lasts across rounds, call `wait_for_next_round` \
-and begin the next round with `get_round`.
-"""
-
-_BELIEF_FILE = {
-    "tools": "- `analysis.md`: your notes, overwritten every round. Keep your diagnoses and intent here; the \
-observations themselves stay complete in the log.\n",
-    "bounded": "- `analysis.md`: your notes, overwritten every round. Keep your diagnoses and intent here: \
-besides the incumbent and the last round, it is all you will know of earlier rounds.\n",
-    "retrieval": "- `analysis.md`: your notes, overwritten every round. Keep your diagnoses and intent here; \
-the observations stay complete with the host, and `retrieve_history` brings back the ones you ask for.\n",
-}
-
-_ITERATIONS = (
-    "- `iteration_NNN/`: one folder per round. Earlier folders are history; only this round's is trained."
-)
-_ITERATION_ALONE = (
-    "- `{candidate_dir}/`: this round's folder, the only one: every round starts from the bootstrap "
-    "commit, so no earlier round's folder is here."
-)
-
-_RECORDED = """Every candidate is recorded, not only the winners. A candidate that crashed still spent its \
-sample and says nothing about the idea behind it: fix the crash before you judge the idea. Training is \
-deterministic, so a file whose code repeats an earlier candidate is not trained again, is marked \
-duplicate, and still costs a sample."""
-_RECORDED_UNSEEN = """The host records every candidate and keeps the best; you will not see any of it. \
-Training is deterministic, so a file whose code repeats an earlier candidate is not trained again and \
-still costs a sample."""
-
-_NO_HISTORY_SECTION = (
-    "## No history\n\nThis run shows you nothing of earlier rounds: not their candidates, notes or "
-    "branches (every round's workspace is a fresh copy of the bootstrap commit), and none of their "
-    "results (scores, curves, failures). Each round stands on its own: propose the candidates you judge "
-    "best from the task alone."
-)
-
-_MIRROR_FILE = "- `.arbo_history/observations.jsonl` (read-only): the host's log of every earlier round.\n"
-
-_FIELDS = """`round`, `mode` (explore or exploit), `decision` (accepted, rejected or \
-no_commit), `reward` (the round's best value of `{acceptance_key}`), `commit`, `branch`, `parent`, \
-`samples_used`, `attempts_used`, and `raw.candidates[]` with one record per candidate: `file`, \
-`score`, `metrics` (`{acceptance_key}_*`, `gpt_reward_*` and `rew_<term>_*` summaries), `series` (each \
-term's curve over training), `error` (empty, a traceback, or a named failure: syntax, contract, \
-exception, nan_reward, timeout, memory, duplicate), `train_log` (its tail), `code_sha` and `seconds`."""
-
-_LOG_SECTION = "## The observation log\n\nOne line per round: " + _FIELDS
-
-_LAST_ROUND_SECTION = (
-    "## The last round\n\nThere is no observation log to read. `get_round` (also the resource "
-    "`arbo://round/current`) carries the incumbent and, in `last_round`, the previous round's observation "
-    "line, with its curves cut to a few points and its logs to their tails: "
-    + _FIELDS
-    + " Earlier rounds are not shown again."
-)
-
-_RETRIEVAL_SECTION = {
-    "embed": "those whose code and analysis read most like your query (the similarity of their TF-IDF \
-embeddings)",
-    "ga": "those that rank highest by recency, importance (their score) and relevance to your query, \
-summed (the Generative Agents rule)",
-}
-
-_OBSERVATIONS_SECTION = (
-    "## The observations\n\nThe host records every candidate of every round, but you cannot list them: "
-    "`retrieve_history(query, k)` returns the k a retriever selects, {how}. Each carries the round's "
-    "`round`, `mode`, `decision`, `branch` and `commit`, and the candidate's `file`, `score`, `metrics`, "
-    "`series`, `error`, `train_log` and `code_sha`, with its code and its round's `analysis.md`. In the "
-    "host's log the fields are those of one line per round: " + _FIELDS
-)
-
-_READ_TOOLS = {
-    "get_round": "this round's state: mode, steering prompt, budget, incumbent, bootstrap commit.",
-    "list_rounds": "one summary per round.",
-    "list_candidates": "candidates across rounds, filtered by round, score or failure kind, sorted, with \
-only the fields you ask for.",
-    "get_candidate": "one candidate's code and full record.",
-    "get_curves": "a candidate's per-term training curves, downsampled.",
-    "get_traceback": "why a candidate failed.",
-    "get_trajectories": "a trained candidate's policy step by step: the state and action of a few \
-training-distribution episodes.",
-    "retrieve_history": "the k past observations a retriever selects for your query.",
-    "read_file": "any workspace file, whole or a range of lines; start with `env.py`.",
-    "search_files": "a regular-expression search over the workspace.",
-    "list_files": "the workspace's files and their sizes, committed or not, optionally by a glob.",
-    "get_lineage": "branches and commits, their parents, and the candidates and scores each commit holds.",
-    "diff": "what changed between two versions; `diff()` alone shows your uncommitted work, new files "
-    "included, against the branch head.",
-}
-_READ_TOOLS_RESTRICTED = {
-    **_READ_TOOLS,
-    "get_round": "this round's state: mode, steering prompt, budget, incumbent, bootstrap commit{last}.",
-    "get_lineage": "branches and commits and their parents.",
-}
-
-
-def _history_section(variant: Variant, acceptance_key: str) -> str:
-    if not variant.results_shown:
-        return _NO_HISTORY_SECTION
-    if variant.history_tools:
-        text = _LOG_SECTION
-    elif variant.retriever is not None:
-        text = _OBSERVATIONS_SECTION.replace("{how}", _RETRIEVAL_SECTION[variant.retriever])
-    else:
-        text = _LAST_ROUND_SECTION
-    return text.replace("{acceptance_key}", acceptance_key)
-
-
-def _read_tools(variant: Variant) -> str:
-    texts = _READ_TOOLS if variant.history_tools else _READ_TOOLS_RESTRICTED
-    last = ", and the last round's observation line" if variant.bounded_context else ""
-    lines = [
-        f"- `{name}`: {text.replace('{last}', last)}" for name, text in texts.items() if name in variant.tools
-    ]
-    if not variant.results_shown:
-        lines = [line.replace(" budget, incumbent,", " budget,") for line in lines]
-    return "\n".join(lines)
-
-
-def _steps(variant: Variant, n_max: int, acceptance_key: str) -> str:
-    merging = " (and `merge` when exploiting)" if variant.results_shown else ""
-    steps = [
-        f"Get onto the branch the search mode below asks for, with `checkout`{merging}.",
-        f"Call `write_candidate` once per candidate, with an index from 1 to {n_max} and the code. Each file "
-        "is checked at once for syntax and the reward contract; a refused file costs nothing, so fix it and "
-        "write it again.",
-    ]
-    if variant.belief:
-        steps.append(
-            "Call `write_analysis` to overwrite `analysis.md`: the evidence you used and one hypothesis per "
-            f"candidate, saying what it changes and what you expect to see in `{acceptance_key}` and in its "
-            "terms."
-        )
-        recorded = "this round's folder and `analysis.md`"
-    else:
-        recorded = "this round's folder"
-    steps.append(
-        f"Call `commit_round` exactly once. It records {recorded} in a single commit and hands the round to "
-        "the host. Nothing is scored before that: a round that ends without a commit costs an attempt and "
-        "earns nothing."
-    )
-    return "\n".join(f"{number}. {step}" for number, step in enumerate(steps, start=1))
-
-
-_SESSION = """\
-# Reward design
-
-Design the training reward for the reinforcement-learning task below. Its description, reward \
-contract and acceptance metric `{acceptance_key}` follow this text; the tools of the `arbo` MCP \
-server are your only access to the workspace, a git repository in which you may work on any branch.
-
-## Scoring a reward
-
-Each round has a candidate folder (`get_round` names it; now round {round_number}, `{candidate_dir}`). \
-Write candidates into it with `write_candidate` (reward1.py .. rewardN.py, N from 1 to {n_max}), then \
-call `commit_round`: it commits the folder on the branch you are on and hands it to a trusted host, \
-which trains one policy per file with a fixed RL configuration and scores it by `{acceptance_key}`. \
-{results} No tool runs the environment or trains a policy.
-
-## Budget
-
-{max_samples} samples (one per candidate file, whether it works or not) in at most {max_attempts} \
-rounds; used so far: {samples_used} samples and {attempts_used} rounds. A round without a commit costs \
-a round and scores nothing.{deadline}
-
-Your goal is the highest `{acceptance_key}` that any single candidate reaches within the budget. How \
-you get there is up to you.
-
-This session lasts for the whole search: after each `commit_round`, call `wait_for_next_round` with \
-`after_round` set to the round you committed (call it again if it returns before a new round), and \
-go on with the round it returns, until that round's state is `done`.
-"""
-
-_DEADLINE = "- deadline: {deadline}; a round not committed by then ends with no commit\n"
-
-
-def _incumbent_line(incumbent: IncumbentView | None, variant: Variant) -> str:
-    if not variant.results_shown:
-        return ""
-    if incumbent is None:
-        return "- incumbent: none yet (no round has been accepted)\n"
-    return f"- incumbent: `{incumbent.file}`, score {incumbent.score:.6g}, at commit `{incumbent.commit}`\n"
-
-
-def _check_round(round_number: int, n_max: int, max_samples: int, max_attempts: int, *used: int) -> None:
-    _require_positive(
-        round_number=round_number, n_max=n_max, max_samples=max_samples, max_attempts=max_attempts
-    )
-    if any(value < 0 for value in used):
-        raise ValueError("samples_used and attempts_used cannot be negative")
-
-
-def render_instruction(
-    *,
-    round_number: int,
-    candidate_dir: str,
-    acceptance_key: str,
-    n_max: int,
-    samples_used: int,
-    max_samples: int,
-    attempts_used: int,
-    max_attempts: int,
-    incumbent: IncumbentView | None,
-    deadline: str | None = None,
-    variant: Variant = _FULL,
-) -> str:
-    """The agent's manual for round `round_number`, with the round's budget and incumbent filled in.
-
-    It describes only what `variant` serves: no analysis.md without a belief, no observation log
-    without the history tools. A schedule without steering has no instruction: see
-    `render_session_prompt`.
-    """
-    _check_round(round_number, n_max, max_samples, max_attempts, samples_used, attempts_used)
-    if not variant.steered:
-        raise ValueError("the schedule 'none' has no instruction: render its session prompt instead")
-    kind = "tools" if variant.history_tools else "retrieval" if variant.retriever else "bounded"
-    workspace_extra = (_BELIEF_FILE[kind] if variant.belief else "") + (
-        _MIRROR_FILE if variant.history_tools else ""
-    )
-    return _INSTRUCTION.format(
-        round_number=round_number,
-        candidate_dir=candidate_dir,
-        acceptance_key=acceptance_key,
-        n_max=n_max,
-        samples_used=samples_used,
-        max_samples=max_samples,
-        attempts_used=attempts_used,
-        max_attempts=max_attempts,
-        incumbent=_incumbent_line(incumbent, variant),
-        deadline=_DEADLINE.format(deadline=deadline) if deadline else "",
-        read_history="read what earlier rounds found, " if variant.results_shown else "",
-        record_reasoning="record your reasoning, " if variant.belief else "",
-        iterations=_ITERATIONS
-        if variant.results_shown
-        else _ITERATION_ALONE.format(candidate_dir=candidate_dir),
-        workspace_extra=workspace_extra,
-        recorded=_RECORDED if variant.results_shown else _RECORDED_UNSEEN,
-        what_is_read="history" if variant.results_shown else "workspace",
-        yours="this round's folder and `analysis.md`" if variant.belief else "this round's folder",
-        history_section=_history_section(variant, acceptance_key),
-        read_tools=_read_tools(variant),
-        steps=_steps(variant, n_max, acceptance_key),
-    )
-
-
-def render_session_prompt(
-    *,
-    task_prompt: str,
-    candidate_dir: str,
-    acceptance_key: str,
-    n_max: int,
-    samples_used: int,
-    max_samples: int,
-    attempts_used: int,
-    max_attempts: int,
-    round_number: int = 1,
-    deadline: str | None = None,
-    variant: Variant = _STOCK,
-) -> str:
-    """The whole input of the one agent run of a search under the schedule `none`: the task prompt,
-    the budget and how a candidate gets scored through the tools; no steering, no branch rules, no
-    workflow of the method (the paper's "one stock coding agent with the same task and budget")."""
-    _check_round(round_number, n_max, max_samples, max_attempts, samples_used, attempts_used)
-    if not variant.results_shown:
-        results = (
-            "No result comes back: this run shows you no score, curve or failure of any round, and every "
-            "round starts from a fresh copy of the bootstrap commit, without the earlier rounds' folders, "
-            "commits or branches."
-        )
-    elif variant.history_tools:
-        results = (
-            "The results (score, per-term training curves, traceback) then come back through "
-            "`list_rounds`, `list_candidates`, `get_candidate`, `get_curves` and `get_traceback`."
-        )
-    elif variant.retriever is not None:
-        results = "The results (score, per-term training curves, traceback) then come back through `retrieve_history`."
-    else:
-        results = (
-            "The results of the last round (score, per-term training curves, traceback) then come back in "
-            "`get_round`'s `last_round`, and the best candidate so far in its `incumbent`."
-        )
-    header = _SESSION.format(
-        acceptance_key=acceptance_key,
-        candidate_dir=candidate_dir,
-        round_number=round_number,
-        n_max=n_max,
-        results=results,
-        max_samples=max_samples,
-        max_attempts=max_attempts,
-        samples_used=samples_used,
-        attempts_used=attempts_used,
-        deadline=f" This round's commit is due by {deadline}." if deadline else "",
-    )
-    return _PART_SEPARATOR.join(part.strip() for part in (header, task_prompt)) + "\n"
+def _joined(*parts: str) -> str:
+    return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
 
 
 def render_round_prompt(
-    *,
-    task_prompt: str,
-    mode: Steering,
-    bootstrap_sha: str,
-    round_number: int,
-    candidate_dir: str,
-    acceptance_key: str,
-    n_max: int,
-    samples_used: int,
-    max_samples: int,
-    attempts_used: int,
-    max_attempts: int,
-    incumbent: IncumbentView | None,
-    deadline: str | None = None,
-    variant: Variant = _FULL,
+    facts: RoundFacts, task_prompt: str, *, mode: Steering, bootstrap_sha: str, variant: Variant = _FULL
 ) -> str:
     """The whole input of one per-round agent run: instruction, task prompt, steering prompt.
 
     `task_prompt` is the text `render_task_prompt` made (the contents of `TASK.md`).
     """
-    instruction = render_instruction(
-        round_number=round_number,
-        candidate_dir=candidate_dir,
-        acceptance_key=acceptance_key,
-        n_max=n_max,
-        samples_used=samples_used,
-        max_samples=max_samples,
-        attempts_used=attempts_used,
-        max_attempts=max_attempts,
-        incumbent=incumbent,
-        deadline=deadline,
-        variant=variant,
+    return _joined(
+        render_instruction(facts, variant), task_prompt, steering_prompt(mode, bootstrap_sha=bootstrap_sha)
     )
-    steering = steering_prompt(mode, bootstrap_sha=bootstrap_sha)
-    parts = (instruction, task_prompt, steering)
-    return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
+
+
+def render_session_prompt(facts: RoundFacts, task_prompt: str, variant: Variant = _STOCK) -> str:
+    """The whole input of the one agent run of a search under the schedule `none`: the session brief
+    (the budget and how a candidate gets scored through the tools) and the task prompt; no steering, no
+    branch rules, no workflow of the method."""
+    return _joined(render_session_brief(facts, variant), task_prompt)
 
 
 class PublishedRound(Protocol):
@@ -473,27 +115,18 @@ def render_published_round(
     """The round prompt of a published round.json: the input the host gives an agent run and the text
     the server's `reward_design` prompt serves, from one function so the two cannot drift. Under the
     schedule `none` it is the session prompt."""
-    deadline = state.deadline.isoformat(timespec="seconds") if state.deadline else None
-    common = {
-        "candidate_dir": state.candidate_dir,
-        "acceptance_key": acceptance_key,
-        "n_max": state.n_max,
-        "samples_used": state.samples_used,
-        "max_samples": state.samples_max,
-        "attempts_used": state.attempts_used,
-        "max_attempts": state.attempts_max,
-        "round_number": state.round,
-        "deadline": deadline,
-        "variant": variant,
-    }
+    facts = RoundFacts(
+        round_number=state.round,
+        candidate_dir=state.candidate_dir,
+        acceptance_key=acceptance_key,
+        n_max=state.n_max,
+        samples_used=state.samples_used,
+        max_samples=state.samples_max,
+        attempts_used=state.attempts_used,
+        max_attempts=state.attempts_max,
+        incumbent=state.incumbent,
+        deadline=state.deadline.isoformat(timespec="seconds") if state.deadline else None,
+    )
     if not variant.steered:
-        return render_session_prompt(task_prompt=task_prompt, **common)
-    instruction = render_instruction(incumbent=state.incumbent, **common)
-    parts = (instruction, task_prompt, state.steering_prompt)
-    return _PART_SEPARATOR.join(part.strip() for part in parts) + "\n"
-
-
-def _require_positive(**values: int) -> None:
-    for name, value in values.items():
-        if value < 1:
-            raise ValueError(f"{name} must be at least 1, got {value}")
+        return render_session_prompt(facts, task_prompt, variant)
+    return _joined(render_instruction(facts, variant), task_prompt, state.steering_prompt)
