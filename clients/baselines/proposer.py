@@ -25,7 +25,7 @@ from clients.baselines.session import RunSession, missing_tools
 from clients.baselines.settings import MethodSettings
 from clients.baselines.shinka import Shinka
 from clients.baselines.store import BaselineState, LedgerEntry, Pending, StateStore
-from clients.baselines.usage import Stop, Usage
+from clients.baselines.usage import Role, RoleUsage, Stop, Usage
 
 __all__ = ["CLASSES", "play_round"]
 
@@ -50,14 +50,7 @@ async def play_round(
     log: Log,
 ) -> tuple[Stop, int]:
     """Play the current round; returns why it ended and how many candidates it committed."""
-    served = set()
-    cursor = None
-    while True:
-        page = await client.list_tools(cursor=cursor)
-        served |= {tool.name for tool in page.tools}
-        cursor = page.next_cursor
-        if cursor is None:
-            break
+    served = await _served_tools(client)
     cls = CLASSES[method_name]
     refusal = missing_tools(method_name, served, cls.needs)
     if refusal is not None:
@@ -87,59 +80,118 @@ async def play_round(
         rng=random.Random(f"{options.seed}:{method_name}:{number}"),
         log=log,
     )
-    entry = LedgerEntry(round=number)
-    state.ledger.append(entry)
-
-    def save(pending: Pending | None) -> None:
-        entry.roles = {role: tally.model_copy() for role, tally in llm.roles.items() if tally.requests}
-        state.pending, state.memory = pending, method.dump()
-        store.save(state)
-
+    turn = _Turn(method_name, method, ctx, state, LedgerEntry(round=number), store)
+    state.ledger.append(turn.entry)
     try:
-        if state.pending is not None and state.pending.round < number:
-            results = await session.results(state.pending.round)
-            trained = {e.index: e for e in results}
-            log.note(
-                f"round {state.pending.round}: {len(trained)} of {len(state.pending.proposals)} candidates trained"
-            )
-            await method.observe(ctx, state.pending, trained)
-            save(None)
-        if state.pending is not None and state.pending.round == number:
-            log.note(f"round {number}: its batch was written before a crash; writing the same files again")
-            for proposal in state.pending.proposals:
-                refused = await session.write(proposal.index, proposal.code)
-                if refused is not None:
-                    log.note(f"reward{proposal.index}.py refused on the second writing: {refused}")
-                    return "refused", 0
-            ctx.proposals = list(state.pending.proposals)
-        else:
-            if size < 1:
-                log.note(f"round {number}: no sample is left")
-                return "refused", 0
-            await method.propose(ctx)
-            written = [
-                {"index": p.index, **{k: v for k, v in p.meta.items() if k != "reply"}} for p in ctx.proposals
-            ]
-            state.decisions[str(number)] = {**method.decision, "proposals": written}
-            entry.written = len(ctx.proposals)
-            if not ctx.proposals:
-                save(None)
-                log.note(f"round {number}: no usable candidate came out of the model")
-                return "no_candidate", 0
-            save(Pending(round=number, proposals=ctx.proposals))
-        await session.note(method.notes(ctx))
-        summary = ", ".join(sorted({str(p.meta.get("operator", "candidate")) for p in ctx.proposals}))
-        done = await session.commit(f"baseline {method_name}: {len(ctx.proposals)} candidates ({summary})")
-        log.note(f"round {number} committed as {done['commit'][:12]} on {done['branch']}")
-        return "committed", len(ctx.proposals)
+        return await turn.play()
     except BaseException:
-        # Whatever broke the round (the endpoint, the session), the calls already spent go in the
-        # ledger; the method's memory stays as it was last saved.
-        entry.roles = {role: tally.model_copy() for role, tally in llm.roles.items() if tally.requests}
-        if entry.roles:
-            spent = store.load() or BaselineState(method=method_name, settings=state.settings)
-            store.save(spent.model_copy(update={"ledger": [*spent.ledger[: len(state.ledger) - 1], entry]}))
+        turn.keep_spent_calls()
         raise
+
+
+async def _served_tools(client: Client) -> set[str]:
+    served: set[str] = set()
+    cursor = None
+    while True:
+        page = await client.list_tools(cursor=cursor)
+        served |= {tool.name for tool in page.tools}
+        cursor = page.next_cursor
+        if cursor is None:
+            return served
+
+
+@dataclass
+class _Turn:
+    """The round in play: the method, its context and state, and the ledger entry its calls go in."""
+
+    name: str
+    method: Method
+    ctx: Context
+    state: BaselineState
+    entry: LedgerEntry
+    store: StateStore
+
+    async def play(self) -> tuple[Stop, int]:
+        """Take in the last batch's results, write this round's batch (or the one a crash left), commit."""
+        pending, number = self.state.pending, self.ctx.round
+        if pending is not None and pending.round < number:
+            await self._take_in(pending)
+        pending = self.state.pending
+        if pending is not None and pending.round == number:
+            if not await self._write_again(pending):
+                return "refused", 0
+        else:
+            stop = await self._propose()
+            if stop is not None:
+                return stop, 0
+        return await self._commit()
+
+    def save(self, pending: Pending | None) -> None:
+        self.entry.roles = self._spent()
+        self.state.pending, self.state.memory = pending, self.method.dump()
+        self.store.save(self.state)
+
+    async def _take_in(self, pending: Pending) -> None:
+        results = await self.ctx.session.results(pending.round)
+        trained = {e.index: e for e in results}
+        self.ctx.log.note(
+            f"round {pending.round}: {len(trained)} of {len(pending.proposals)} candidates trained"
+        )
+        await self.method.observe(self.ctx, pending, trained)
+        self.save(None)
+
+    async def _write_again(self, pending: Pending) -> bool:
+        log = self.ctx.log
+        log.note(
+            f"round {self.ctx.round}: its batch was written before a crash; writing the same files again"
+        )
+        for proposal in pending.proposals:
+            refused = await self.ctx.session.write(proposal.index, proposal.code)
+            if refused is not None:
+                log.note(f"reward{proposal.index}.py refused on the second writing: {refused}")
+                return False
+        self.ctx.proposals = list(pending.proposals)
+        return True
+
+    async def _propose(self) -> Stop | None:
+        """The method's new batch, saved as pending; why the round stops here when it has none."""
+        ctx, number = self.ctx, self.ctx.round
+        if ctx.size < 1:
+            ctx.log.note(f"round {number}: no sample is left")
+            return "refused"
+        await self.method.propose(ctx)
+        written = [
+            {"index": p.index, **{k: v for k, v in p.meta.items() if k != "reply"}} for p in ctx.proposals
+        ]
+        self.state.decisions[str(number)] = {**self.method.decision, "proposals": written}
+        self.entry.written = len(ctx.proposals)
+        if not ctx.proposals:
+            self.save(None)
+            ctx.log.note(f"round {number}: no usable candidate came out of the model")
+            return "no_candidate"
+        self.save(Pending(round=number, proposals=ctx.proposals))
+        return None
+
+    async def _commit(self) -> tuple[Stop, int]:
+        ctx = self.ctx
+        await ctx.session.note(self.method.notes(ctx))
+        summary = ", ".join(sorted({str(p.meta.get("operator", "candidate")) for p in ctx.proposals}))
+        done = await ctx.session.commit(f"baseline {self.name}: {len(ctx.proposals)} candidates ({summary})")
+        ctx.log.note(f"round {ctx.round} committed as {done['commit'][:12]} on {done['branch']}")
+        return "committed", len(ctx.proposals)
+
+    def keep_spent_calls(self) -> None:
+        """Whatever broke the round (the endpoint, the session), the calls already spent go in the
+        ledger; the method's memory stays as it was last saved."""
+        self.entry.roles = self._spent()
+        if self.entry.roles:
+            state = self.state
+            spent = self.store.load() or BaselineState(method=self.name, settings=state.settings)
+            ledger = [*spent.ledger[: len(state.ledger) - 1], self.entry]
+            self.store.save(spent.model_copy(update={"ledger": ledger}))
+
+    def _spent(self) -> dict[Role, RoleUsage]:
+        return {role: tally.model_copy() for role, tally in self.ctx.llm.roles.items() if tally.requests}
 
 
 def usage_of(llm: LLM, stop: Stop, candidates: int) -> Usage:
