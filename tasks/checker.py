@@ -52,16 +52,34 @@ def _check_state(
 
 def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -> dict[str, Any]:
     """Raise TaskCheckError (saying what to fix) unless `task` satisfies the contract; else a summary."""
+    spec = _check_spec(task)
+    rewards = _check_files(task, spec)
+    rng = np.random.default_rng(0)  # one stream: the rollout's resets, then the random policy
+    term_names = _check_rollout(task, spec, rewards, rollout_steps, rng)
+    value = _check_metric(task, spec, metric_episodes, rng)
+    return {
+        "task": spec.id,
+        "rollout_steps": rollout_steps,
+        "terms": {label: sorted(names) for label, names in term_names.items()},
+        "metric_of_random_policy": value,
+    }
+
+
+def _check_spec(task: Task) -> TaskSpec:
     if not isinstance(task, Task):
         raise TaskCheckError(f"{task!r} is not a Task: it needs spec, root, make_env() and evaluate_policy()")
     spec = task.spec
     if not isinstance(spec, TaskSpec):
         raise TaskCheckError(f"{type(task).__name__}.spec must be a tasks.TaskSpec")
-    task_id = spec.id
     for name in REQUIRED_PROFILES:
         if name not in spec.profiles:
-            raise _fail(task_id, f"the spec needs a {name!r} budget profile")
+            raise _fail(spec.id, f"the spec needs a {name!r} budget profile")
+    return spec
 
+
+def _check_files(task: Task, spec: TaskSpec) -> dict[str, Any]:
+    """env.py documents the state and the metric; the rewards the task ships load under the contract."""
+    task_id = spec.id
     env_path = env_file(task)
     if not env_path.is_file():
         raise _fail(task_id, f"{env_path} is missing: every task ships the env.py its agent reads")
@@ -79,9 +97,16 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
     sparse_path = sparse_reward_file(task)
     if sparse_path is not None:
         rewards["sparse"] = _load_reward(task_id, sparse_path)
+    return rewards
 
+
+def _check_rollout(
+    task: Task, spec: TaskSpec, rewards: dict[str, Any], rollout_steps: int, rng: np.random.Generator
+) -> dict[str, set[str]]:
+    """A random rollout: the env is rewardless and packs the state on every step, and every reward
+    keeps the contract on it with the same term names throughout; the term names of each reward."""
+    task_id = spec.id
     env = task.make_env()
-    rng = np.random.default_rng(0)
     term_names: dict[str, set[str]] = {}
     try:
         env.reset(seed=0)
@@ -95,14 +120,7 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
                 )
             for state, applied in _check_state(task_id, spec, info.get(STATE_KEY)):
                 for label, reward_fn in rewards.items():
-                    try:
-                        total, terms = check_output(reward_fn(state, applied))
-                    except ContractViolation as exc:
-                        raise _fail(
-                            task_id, f"the {label} reward broke the contract at step {step}: {exc}"
-                        ) from exc
-                    if not is_finite(total, terms):
-                        raise _fail(task_id, f"the {label} reward returned a non-finite value at step {step}")
+                    terms = _check_reward(task_id, label, reward_fn, state, applied, step)
                     names = term_names.setdefault(label, set(terms))
                     if names != set(terms):
                         raise _fail(task_id, f"the {label} reward changed its term names at step {step}")
@@ -110,7 +128,24 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
                 env.reset(seed=int(rng.integers(1 << 30)))
     finally:
         env.close()
+    return term_names
 
+
+def _check_reward(
+    task_id: str, label: str, reward_fn: Any, state: dict[str, np.ndarray], applied: np.ndarray, step: int
+) -> dict[str, float]:
+    """The terms of one reward call that keeps the contract and stays finite."""
+    try:
+        total, terms = check_output(reward_fn(state, applied))
+    except ContractViolation as exc:
+        raise _fail(task_id, f"the {label} reward broke the contract at step {step}: {exc}") from exc
+    if not is_finite(total, terms):
+        raise _fail(task_id, f"the {label} reward returned a non-finite value at step {step}")
+    return terms
+
+
+def _check_metric(task: Task, spec: TaskSpec, metric_episodes: int, rng: np.random.Generator) -> float:
+    """The metric of a uniformly random policy, which must lie in the spec's declared range."""
     low, high = spec.metric.range
     # The policy acts in the learner's action space: a task with make_vec_env trains on that env.
     make_vec_env = getattr(task, "make_vec_env", None)
@@ -128,10 +163,5 @@ def check_task(task: Task, rollout_steps: int = 120, metric_episodes: int = 3) -
     seeds = [spec.metric.seed_base + i for i in range(metric_episodes)]
     value = task.evaluate_policy(random_policy, seeds)
     if not isinstance(value, float) or not math.isfinite(value) or not low <= value <= high:
-        raise _fail(task_id, f"the metric returned {value!r}, outside its declared range [{low}, {high}]")
-    return {
-        "task": task_id,
-        "rollout_steps": rollout_steps,
-        "terms": {label: sorted(names) for label, names in term_names.items()},
-        "metric_of_random_policy": value,
-    }
+        raise _fail(spec.id, f"the metric returned {value!r}, outside its declared range [{low}, {high}]")
+    return value
