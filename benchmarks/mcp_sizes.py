@@ -55,55 +55,64 @@ KeyError: 'tip_speed'
 
 
 def build(run_root: Path, rounds: int, candidates: int) -> None:
-    """The child: a run of the measured tree's own making, `rounds` rounds recorded, the next proposing."""
+    """The child: a run of the measured tree's own making, `rounds` rounds recorded, the next proposing.
+
+    Everything of ours is imported here, in the child, so that it is the measured tree's."""
     import numpy as np
 
     import tasks
     from arbo_mcp.host.loop import create_run
     from arbo_mcp.host.runconfig import RunConfig
-    from arbo_mcp.workspace import (
-        CandidateError,
-        CandidateRecord,
-        Incumbent,
-        Observation,
-        ObservationLog,
-        Raw,
-        RoundState,
-        RunLayout,
-        Series,
-        Trajectories,
-        WorkspaceRepo,
-        write_round,
-    )
-    from arbo_mcp.workspace.prompts import steering_prompt
 
     config = RunConfig(
         run_id=run_root.name, task=TASK, budget=64, max_attempts=32, n_max=candidates, agent="none"
     )
     layout = create_run(run_root.parent, config)
-    spec = tasks.make(TASK).spec
-    rng = np.random.default_rng(0)
-    log = ObservationLog(layout.observations)
-    layout_fields = [{"name": f.name, "shape": list(f.shape)} for f in spec.state]
-    layout_fields.append({"name": "action", "shape": list(spec.action_shape)})
-    width = sum(max(1, int(np.prod(f["shape"]))) for f in layout_fields)
+    recorder = _Recorder(layout, np.random.default_rng(0), tasks.make(TASK).spec, candidates)
+    recorder.record_rounds(rounds)
+    recorder.publish_next(config.budget, config.max_attempts)
 
-    def curve(n: int, start: float, gain: float) -> list[float]:
+
+class _Recorder:
+    """The child's run, recorded the way the host records it: each round's candidate files committed
+    and their records appended to the hash-chained log, then the next round published, proposing."""
+
+    def __init__(self, layout, rng, spec, candidates: int) -> None:
+        import numpy as np
+
+        self.layout, self.rng, self.candidates = layout, rng, candidates
+        self.fields = [{"name": f.name, "shape": list(f.shape)} for f in spec.state]
+        self.fields.append({"name": "action", "shape": list(spec.action_shape)})
+        self.width = sum(max(1, int(np.prod(f["shape"]))) for f in self.fields)
+        self.best: tuple[float, str, str] | None = None
+        self.samples = 0
+        self.rounds = 0
+        self.bootstrap = ""
+
+    def curve(self, n: int, start: float, gain: float) -> list[float]:
+        import numpy as np
+
         t = np.arange(n) / n
-        return np.round(start + gain * (1 - np.exp(-4 * t)) + rng.normal(0, 0.05, n), 5).tolist()
+        return np.round(start + gain * (1 - np.exp(-4 * t)) + self.rng.normal(0, 0.05, n), 5).tolist()
 
-    def record(number: int, index: int) -> CandidateRecord:
+    def record(self, number: int, index: int):
+        """Candidate `index` of round `number`, trained (curves, metrics, two episodes) or, one in four, failed."""
+        import numpy as np
+
+        from arbo_mcp.workspace import CandidateError, CandidateRecord, Series, Trajectories
+
+        rng = self.rng
         file = f"iteration_{number:03d}/reward{index}.py"
         common = {"file": file, "code_sha": f"{number:04d}{index:04d}".ljust(64, "a"), "seconds": 354.0}
         common |= {"task": TASK, "seed": 0, "profile": "standard", "timesteps": 300_032}
         n = 586
         steps = [(i + 1) * 512 for i in range(n)]
         series = {
-            name: Series(timesteps=steps, values=curve(n, -10 * rng.random(), 8 * rng.random()))
+            name: Series(timesteps=steps, values=self.curve(n, -10 * rng.random(), 8 * rng.random()))
             for name in ("gpt_reward", "rew_distance", "rew_control", "rew_bonus")
         }
         checkpoints = [(i + 1) * 25_000 for i in range(12)]
-        series["success_rate"] = Series(timesteps=checkpoints, values=curve(12, 0.1, 0.8))
+        series["success_rate"] = Series(timesteps=checkpoints, values=self.curve(12, 0.1, 0.8))
         metrics = {}
         for name, s in series.items():
             key = "gpt_reward" if name == "gpt_reward" else name
@@ -127,11 +136,11 @@ def build(run_root: Path, rounds: int, candidates: int) -> None:
                 "length": 50,
                 "stride": 1,
                 "steps": list(range(1, 51)),
-                "rows": np.round(rng.normal(0, 0.1, (50, width)), 5).tolist(),
+                "rows": np.round(rng.normal(0, 0.1, (50, self.width)), 5).tolist(),
             }
             for seed in (0, 1)
         ]
-        trajectories = Trajectories.model_validate({"layout": layout_fields, "episodes": episodes})
+        trajectories = Trajectories.model_validate({"layout": self.fields, "episodes": episodes})
         score = round(float(series["success_rate"].values[-1]), 2)
         return CandidateRecord(
             score=score,
@@ -143,63 +152,75 @@ def build(run_root: Path, rounds: int, candidates: int) -> None:
             **common,
         )
 
-    best: tuple[float, str, str] | None = None
-    samples = 0
-    with WorkspaceRepo(layout) as repo:
-        bootstrap = repo.bootstrap_sha
-        for number in range(1, rounds + 1):
-            branch = f"probe-{number}"
-            repo.create_explore_branch(branch)
-            folder = layout.iteration_dir(number)
-            folder.mkdir()
-            for index in range(1, candidates + 1):
-                text = REWARD.format(scale=round(1 + rng.random(), 3), round=number, index=index)
-                (folder / f"reward{index}.py").write_text(text)
-            layout.analysis_md.write_text(f"# Round {number}\n\n" + "One hypothesis per candidate.\n" * 8)
-            commit = repo.commit(f"Round {number}: distance shaping", [folder.name, "analysis.md"])
-            records = [record(number, index) for index in range(1, candidates + 1)]
-            samples += len(records)
-            top = max((r for r in records if r.ok), key=lambda r: r.score)
-            accepted = best is None or top.score > best[0]
-            if accepted:
-                best = (top.score, top.file, commit)
-            log.append(
-                Observation(
-                    round=number,
-                    mode="explore",
-                    decision="accepted" if accepted else "rejected",
-                    reward=top.score,
-                    commit=commit,
-                    branch=f"explore/{branch}",
-                    parent=bootstrap,
-                    samples_used=samples,
-                    attempts_used=number,
-                    raw=Raw(candidates=records),
+    def record_rounds(self, rounds: int) -> None:
+        """`rounds` explore rounds, each a probe branch from the bootstrap commit, then main checked out."""
+        from arbo_mcp.workspace import Observation, ObservationLog, Raw, WorkspaceRepo
+
+        layout, rng, candidates = self.layout, self.rng, self.candidates
+        log = ObservationLog(layout.observations)
+        with WorkspaceRepo(layout) as repo:
+            self.bootstrap = repo.bootstrap_sha
+            for number in range(1, rounds + 1):
+                branch = f"probe-{number}"
+                repo.create_explore_branch(branch)
+                folder = layout.iteration_dir(number)
+                folder.mkdir()
+                for index in range(1, candidates + 1):
+                    text = REWARD.format(scale=round(1 + rng.random(), 3), round=number, index=index)
+                    (folder / f"reward{index}.py").write_text(text)
+                layout.analysis_md.write_text(f"# Round {number}\n\n" + "One hypothesis per candidate.\n" * 8)
+                commit = repo.commit(f"Round {number}: distance shaping", [folder.name, "analysis.md"])
+                records = [self.record(number, index) for index in range(1, candidates + 1)]
+                self.samples += len(records)
+                top = max((r for r in records if r.ok), key=lambda r: r.score)
+                accepted = self.best is None or top.score > self.best[0]
+                if accepted:
+                    self.best = (top.score, top.file, commit)
+                log.append(
+                    Observation(
+                        round=number,
+                        mode="explore",
+                        decision="accepted" if accepted else "rejected",
+                        reward=top.score,
+                        commit=commit,
+                        branch=f"explore/{branch}",
+                        parent=self.bootstrap,
+                        samples_used=self.samples,
+                        attempts_used=number,
+                        raw=Raw(candidates=records),
+                    )
                 )
-            )
-        repo.checkout("main")
-    log.mirror_to(layout.mirror)
-    following = rounds + 1
-    write_round(
-        layout,
-        RoundState(
-            round=following,
-            mode="exploit",
-            steering_prompt=steering_prompt("exploit", bootstrap_sha=bootstrap),
-            state="proposing",
-            candidate_dir=RunLayout.iteration_name(following),
-            n_max=candidates,
-            samples_used=samples,
-            samples_max=config.budget,
-            attempts_used=rounds,
-            attempts_max=config.max_attempts,
-            bootstrap_sha=bootstrap,
-            incumbent=Incumbent(file=best[1], score=best[0], commit=best[2]),
-        ),
-    )
-    folder = layout.iteration_dir(following)
-    folder.mkdir()
-    (folder / "reward1.py").write_text(REWARD.format(scale=2.0, round=following, index=1))
+            repo.checkout("main")
+        log.mirror_to(layout.mirror)
+        self.rounds = rounds
+
+    def publish_next(self, samples_max: int, attempts_max: int) -> None:
+        """round.json of the round after the recorded ones, exploiting the incumbent, and one uncommitted
+        candidate in its folder."""
+        from arbo_mcp.workspace import Incumbent, RoundState, RunLayout, write_round
+        from arbo_mcp.workspace.prompts import steering_prompt
+
+        layout, best, following = self.layout, self.best, self.rounds + 1
+        write_round(
+            layout,
+            RoundState(
+                round=following,
+                mode="exploit",
+                steering_prompt=steering_prompt("exploit", bootstrap_sha=self.bootstrap),
+                state="proposing",
+                candidate_dir=RunLayout.iteration_name(following),
+                n_max=self.candidates,
+                samples_used=self.samples,
+                samples_max=samples_max,
+                attempts_used=self.rounds,
+                attempts_max=attempts_max,
+                bootstrap_sha=self.bootstrap,
+                incumbent=Incumbent(file=best[1], score=best[0], commit=best[2]),
+            ),
+        )
+        folder = layout.iteration_dir(following)
+        folder.mkdir()
+        (folder / "reward1.py").write_text(REWARD.format(scale=2.0, round=following, index=1))
 
 
 class Stdio:
