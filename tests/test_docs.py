@@ -200,3 +200,117 @@ def test_commands_have_one_spelling_in_the_readme_and_docs():
 def test_no_placeholder_is_left_in_the_pages():
     markers = ("QUICKSTART_TIME", "SUITE_TABLE", "TODO", "TBD")
     assert [(page.name, m) for page in PAGES for m in markers if m in page.read_text()] == []
+
+
+# docs/architecture.md names modules and packages: each must exist, so the page cannot drift from the tree.
+
+ARCHITECTURE = ROOT / "docs" / "architecture.md"
+SOURCE_ROOTS = ("arbo_mcp", "oracle", "tasks", "clients", "tests", "benchmarks", "scripts", "docs")
+CODE_SPAN = re.compile(r"`([^`\s]+)`")
+DOTTED = re.compile(rf"^(?:{'|'.join(SOURCE_ROOTS[:4])})(?:\.\w+)+$")
+
+
+def _is_path(span: str) -> bool:
+    """A path of the repository: under one of its source folders, or a `*.py` file (a run-directory
+    path such as `RUN/host/journal.jsonl` is neither)."""
+    if not re.fullmatch(r"[\w.\-/]+", span):
+        return False
+    return (span.split("/")[0] in SOURCE_ROOTS and "/" in span) or span.endswith(".py")
+
+
+def named_paths(text: str) -> list[tuple[str, tuple[str, ...]]]:
+    """Each path the page names, with the folders named in the same paragraph or list item: a bare file
+    name (`loop.py` in the host's item) lies in one of those."""
+    found = []
+    for paragraph in re.split(r"\n\s*\n", text):
+        for block in re.split(r"\n(?=- )", paragraph):
+            spans = [s for s in CODE_SPAN.findall(block) if _is_path(s)]
+            folders = tuple(s for s in spans if s.endswith("/"))
+            found += [(s, folders) for s in spans]
+    return found
+
+
+def path_problem(span: str, folders: tuple[str, ...]) -> str | None:
+    """None when the repository holds `span` (a bare name: in one of `folders`); else what is wrong."""
+    if "/" in span.rstrip("/") or span.rstrip("/") in SOURCE_ROOTS:
+        return None if (ROOT / span).exists() else "does not exist"
+    if any((ROOT / folder / span).exists() for folder in folders):
+        return None
+    return f"is in none of the folders its paragraph names ({', '.join(folders) or 'none'})"
+
+
+def named_modules(text: str) -> list[str]:
+    """The code spans that are a dotted name of ours (`oracle.executors`, `oracle.executors.evaluate_batch`)."""
+    return [s for s in CODE_SPAN.findall(text) if DOTTED.match(s)]
+
+
+def _top_level_names(path: Path) -> set[str]:
+    import ast
+
+    names: set[str] = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {t.id for t in targets if isinstance(t, ast.Name)}
+        elif isinstance(node, ast.ImportFrom | ast.Import):
+            names |= {(a.asname or a.name).split(".")[0] for a in node.names}
+    return names
+
+
+def module_problem(name: str) -> str | None:
+    """None when `name` is a module or package of ours, or a top-level name of one; else what is wrong."""
+    parts = name.split(".")
+    for cut in range(len(parts), 0, -1):
+        base = ROOT.joinpath(*parts[:cut])
+        file = base / "__init__.py" if base.is_dir() else base.with_suffix(".py")
+        if not file.is_file():
+            continue
+        rest = parts[cut:]
+        if not rest or (len(rest) == 1 and rest[0] in _top_level_names(file)):
+            return None
+        return f"{'.'.join(parts[:cut])} has no {'.'.join(rest)}"
+    return "no such module"
+
+
+def test_the_architecture_page_names_many_modules_to_check():
+    text = ARCHITECTURE.read_text()
+    assert len(named_paths(text)) > 100
+    assert len(named_modules(text)) > 20
+
+
+@pytest.mark.parametrize(
+    ("path", "folders"), sorted(set(named_paths(ARCHITECTURE.read_text()))), ids=lambda v: str(v)[:50]
+)
+def test_every_module_path_on_the_architecture_page_exists(path, folders):
+    problem = path_problem(path, folders)
+    assert problem is None, f"docs/architecture.md names {path}, which {problem}"
+
+
+@pytest.mark.parametrize("name", sorted(set(named_modules(ARCHITECTURE.read_text()))))
+def test_every_module_named_on_the_architecture_page_exists(name):
+    assert module_problem(name) is None, f"docs/architecture.md names {name}: {module_problem(name)}"
+
+
+def test_the_architecture_check_catches_a_missing_module_path_and_name():
+    text = "- `oracle/` holds `cache.py`, `nowhere.py` and `oracle/executors/`; `RUN/host/journal.jsonl`\n- `x.py`"
+    assert [path for path, _ in named_paths(text)] == [
+        "oracle/",
+        "cache.py",
+        "nowhere.py",
+        "oracle/executors/",
+        "x.py",
+    ]
+    problems = {path: path_problem(path, folders) for path, folders in named_paths(text)}
+    assert problems["oracle/"] is None
+    assert problems["cache.py"] is None
+    assert (
+        problems["nowhere.py"] == "is in none of the folders its paragraph names (oracle/, oracle/executors/)"
+    )
+    assert problems["x.py"] == "is in none of the folders its paragraph names (none)"
+    assert path_problem("oracle/nowhere.py", ()) == "does not exist"
+    assert module_problem("oracle.executors.evaluate_batch") is None
+    assert module_problem("arbo_mcp.shared") is None
+    assert module_problem("oracle.evaluate_batch") == "oracle has no evaluate_batch"
+    assert module_problem("oracle.nowhere.deeper") == "oracle has no nowhere.deeper"
