@@ -11,7 +11,8 @@ speak MCP only, so of ours they import `arbo_mcp.shared` alone (the usage line t
 the atomic write), never the server, the workspace, the host, the oracle or the tasks; `arbo_mcp.shared`
 imports nothing of ours but itself, and nothing outside the standard library but pydantic; the trusted
 side's packages (`host`, `host.agents`, `experiments`, `oracle`, `oracle.executors`) import one another
-without a cycle; the package root stays light.
+without a cycle, the agent launch never imports the rest of the host, and the oracle's core never
+imports its executors; the package root stays light.
 """
 
 from __future__ import annotations
