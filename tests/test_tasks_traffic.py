@@ -12,6 +12,7 @@ import pytest
 
 import oracle
 import tasks
+from tasks.state import STATE_KEY
 from tasks.traffic import env as traffic_env
 from tasks.traffic.networks import TINY, generate_tiny, sumo_home
 from tasks.traffic.simulation import fixed_time_tripinfo
@@ -161,15 +162,86 @@ def test_a_wait_longer_than_sumos_default_memory_is_not_forgotten():
     assert longest > 200.0
 
 
-def test_a_second_simulation_in_one_process_is_refused_not_silently_swapped():
-    first, second = tasks.make("traffic-tiny").make_env(), tasks.make("traffic-tiny").make_env()
-    first.reset(seed=0)
+def _play(world, seed: int, actions: list[list[int]]) -> list[bytes]:
+    """Each step's observation and states of one episode from reset(seed), as bytes."""
+    obs, _ = world.reset(seed=seed)
+    seen = [obs.tobytes()]
+    for action in actions:
+        obs, _, _, _, info = world.step(action)
+        seen.append(obs.tobytes() + info[STATE_KEY].tobytes())
+    return seen
+
+
+def test_two_simulations_in_one_process_run_side_by_side_each_as_it_runs_alone():
+    """libsumo holds one simulation per process; each episode runs in a process of its own, so two envs
+    of one process interleave their steps and each sees exactly its episode alone."""
+    task = tasks.make("traffic-tiny")
+    actions = [[k % 2, (k // 3) % 2] for k in range(20)]
+    first, second = task.make_env(), task.make_env()
     try:
-        with pytest.raises(tasks.TaskError, match="one simulation per process"):
-            second.reset(seed=0)
+        alone = _play(first, 0, actions)
+        first.reset(seed=0)
+        second.reset(seed=5)
+        together = []
+        for action in actions:
+            together.append(first.step(action))
+            second.step([1 - a for a in action])
+        assert [o.tobytes() + i[STATE_KEY].tobytes() for o, _, _, _, i in together] == alone[1:]
     finally:
         first.close()
         second.close()
+
+
+def test_an_episode_of_a_seed_is_the_same_whatever_ran_before_it_in_the_process(tmp_path):
+    """SUMO's outcome depends on memory addresses: on cologne1, a simulation started after another closed
+    in the same process went one way or another by run (a turn across oncoming traffic) from the 2nd to
+    4th episode. Each episode runs in a process forked from a host that never ran SUMO, so the trip
+    records of a seed are the same whether it runs first, after others, or twice."""
+    network = tasks.make("traffic-cologne1").network
+    seeds = [2, 3, 4, 2]
+    records = {}
+    for k, seed in enumerate(seeds):
+        body = fixed_time_tripinfo(network, seed, tmp_path / f"{k}.xml").read_text()
+        records.setdefault(seed, []).append(body[body.index("<tripinfos") :])
+    for seed in reversed(seeds[:3]):
+        body = fixed_time_tripinfo(network, seed, tmp_path / f"again-{seed}.xml").read_text()
+        records[seed].append(body[body.index("<tripinfos") :])
+    assert all(len(set(bodies)) == 1 for bodies in records.values()), {
+        seed: len(set(bodies)) for seed, bodies in records.items()
+    }
+    assert len({bodies[0] for bodies in records.values()}) == 3  # the seeds do draw different episodes
+
+
+def test_a_failure_inside_an_episode_process_reaches_the_env_as_a_sentence(tmp_path):
+    from tasks.traffic.networks import tiny_folder
+    from tasks.traffic.simulation import NetworkEnv
+
+    wrong = dataclasses.replace(TINY, dims=(2, 4, 4, 3), folder=tiny_folder())
+    world = NetworkEnv(wrong)
+    try:
+        with pytest.raises(tasks.TaskError, match=r"dims are \(2, 4, 4, 2\), the table says \(2, 4, 4, 3\)"):
+            world.reset(seed=0)
+    finally:
+        world.close()
+    missing = dataclasses.replace(TINY, folder=tmp_path)
+    with pytest.raises(tasks.TaskError, match="SUMO could not run the episode"):
+        fixed_time_tripinfo(missing, 0, tmp_path / "tripinfo.xml")
+
+
+@pytest.mark.e2e
+def test_two_trainings_of_one_seed_give_the_same_curve_episode_for_episode():
+    """Five training episodes of cologne1 (the network whose episodes used to diverge from the 2nd to 4th
+    when SUMO restarted in the learner's process), twice with seed 0: the same delays, bit for bit."""
+    episodes = 5
+    steps = episodes * (3600 // traffic_env.CONTROL_STEP)
+    [job] = jobs_of("traffic-cologne1", [("reference_reward.py", REFERENCE)], timesteps=steps)
+    first, second = oracle.evaluate(job), oracle.evaluate(job)
+    assert first.ok, first.error
+    assert second.ok, second.error
+    curve = first.series["negative_delay"].values
+    assert len(curve) == episodes
+    assert second.series["negative_delay"].values == curve
+    assert first.series["gpt_reward"].values == second.series["gpt_reward"].values
 
 
 @pytest.mark.slow

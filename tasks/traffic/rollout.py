@@ -75,40 +75,35 @@ class TrafficRolloutLogger:
         self._begin = 0.0
 
     def begin(self, env: Any) -> None:
-        sumo = env.sumo
-        for lane in sumo.lane.getIDList():
-            shape = _map(sumo.lane.getShape(lane))
-            (self._internal if lane.startswith(":") else self._lanes).append(shape)
+        scene, frame = env.draw(self.sample_seconds)
+        for lane, shape in scene.lanes.items():
+            (self._internal if lane.startswith(":") else self._lanes).append(_map(shape))
         for x in env.intersections:
-            links = sumo.trafficlight.getControlledLinks(x.tls)
+            links = scene.links[x.tls]
             # A signal index can control no link; it has no stop line to draw.
             self._drawn[x.tls] = [i for i, link in enumerate(links) if link]
-            stops = [_map(sumo.lane.getShape(links[i][0][0]))[-1] for i in self._drawn[x.tls]]
+            stops = [_map(scene.lanes[links[i][0]])[-1] for i in self._drawn[x.tls]]
             self._links[x.tls] = np.asarray(stops, dtype=np.float32).reshape(-1, 2)
             self._lights[x.tls] = []
             self._phases[x.tls] = []
         self._begin = float(env.network.begin)
-        self._sample(sumo)
-        env.watch(self._on_second)
+        self._sample(frame)
 
-    def _on_second(self, sumo: Any) -> None:
-        if int(sumo.simulation.getTime() - self._begin) % self.sample_seconds == 0:
-            self._sample(sumo)
-
-    def _sample(self, sumo: Any) -> None:
-        vehicle = sumo.vehicle
-        ids = vehicle.getIDList()
-        self._positions.append(_map([vehicle.getPosition(v) for v in ids]))
-        self._speeds.append(np.array([vehicle.getSpeed(v) for v in ids], dtype=np.float64))
-        self._times.append(float(sumo.simulation.getTime()) - self._begin)
+    def _sample(self, frame: Any) -> None:
+        self._positions.append(_map(frame.positions))
+        self._speeds.append(np.array(frame.speeds, dtype=np.float64))
+        self._times.append(float(frame.time) - self._begin)
         self._steps.append(self._step)
         for tls, states in self._lights.items():
-            states.append(sumo.trafficlight.getRedYellowGreenState(tls))
+            states.append(frame.lights[tls])
 
     def record(self, env: Any) -> None:
-        """After reset and after each control step: the phase each signal now holds."""
-        for x in env.intersections:
-            self._phases[x.tls].append(x.current)
+        """After reset and after each control step: the frames of the step, and the phase each signal now
+        holds."""
+        for frame in env.frames:
+            self._sample(frame)
+        for x, phase in zip(env.intersections, env.phases, strict=True):
+            self._phases[x.tls].append(phase)
         self._phase_steps.append(self._step)
         self._step += 1
 
