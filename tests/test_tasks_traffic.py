@@ -6,6 +6,7 @@ import dataclasses
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -226,6 +227,36 @@ def test_a_failure_inside_an_episode_process_reaches_the_env_as_a_sentence(tmp_p
     missing = dataclasses.replace(TINY, folder=tmp_path)
     with pytest.raises(tasks.TaskError, match="SUMO could not run the episode"):
         fixed_time_tripinfo(missing, 0, tmp_path / "tripinfo.xml")
+
+
+KILLED_MIDWAY = """
+import os, signal, tasks
+from tasks.traffic import episodes
+world = tasks.make("traffic-tiny").make_env()
+world.reset(seed=0)
+world.step([0, 0])
+host = episodes.host().proc.pid
+print(host, open(f"/proc/{host}/task/{host}/children").read().strip(), flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_a_process_killed_with_9_mid_episode_leaves_no_host_or_episode_process_behind():
+    done = subprocess.run([sys.executable, "-c", KILLED_MIDWAY], capture_output=True, text=True, timeout=120)
+    assert done.returncode == -9, done.stderr
+    host, episode = (int(pid) for pid in done.stdout.split())
+    deadline = time.monotonic() + 30
+    while any(Path(f"/proc/{pid}").exists() and _state(pid) != "Z" for pid in (host, episode)):
+        assert time.monotonic() < deadline, "the host or its episode process outlived the killed env"
+        time.sleep(0.05)
+
+
+def _state(pid: int) -> str:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return "gone"
+    return stat[stat.rindex(")") + 2]
 
 
 @pytest.mark.e2e

@@ -44,13 +44,29 @@ class Host:
         )
         theirs.close()
         self._control = ours
+        self._ready = False
         self._episodes: weakref.WeakSet[Episode] = weakref.WeakSet()
         self._lock = threading.Lock()
+
+    def wait_ready(self) -> None:
+        """Wait for the host to have imported what episodes need (its one byte); raises if it died."""
+        with self._lock:
+            self._wait_ready()
+
+    def _wait_ready(self) -> None:
+        if not self._ready:
+            if self._control.recv(1) != b"R":
+                raise TaskError(
+                    f"the traffic host process did not start (exit status {self.proc.wait()}); its error is on "
+                    "this process's stderr"
+                )
+            self._ready = True
 
     def open(self, request: p.EpisodeRequest) -> Episode:
         ours, theirs = socket.socketpair()
         with self._lock:
             try:
+                self._wait_ready()
                 socket.send_fds(self._control, [b"E"], [theirs.fileno()])
             except OSError as exc:
                 raise TaskError(

@@ -12,7 +12,8 @@ flips the results: SUMO orders something by address.
 So no simulation ever runs twice in one process. This host imports libsumo and numpy, never starts SUMO,
 and does nothing between forks; each episode process it forks starts with the same memory, so episode k
 runs the same whatever ran before it, in this process tree or in another. The env sends the host one
-byte with the episode's socket attached (SCM_RIGHTS); the forked child reads the request from that socket
+byte with the episode's socket attached (SCM_RIGHTS), once the host has sent its one byte saying it is
+ready; the forked child reads the request from that socket
 and serves the episode on it (tasks/traffic/protocol.py); the host closes its copy and goes back to
 waiting. When the env side closes the control socket, the host reaps its children and exits, so their
 CPU time counts in the process tree that started it. The host dies with the process that started it
@@ -134,6 +135,7 @@ def main() -> None:
     import tasks.traffic.protocol
 
     tasks.traffic.live._libsumo()
+    control.sendall(b"R")  # ready: the env's first request waits for this byte
     children: set[int] = set()
     while True:
         message, fds, _, _ = socket.recv_fds(control, 1, 1)

@@ -19,6 +19,7 @@ env closes its end. Every model forbids unknown fields, so a renamed field fails
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Literal
 
 import numpy as np
@@ -141,17 +142,15 @@ def receive(conn, adapter: TypeAdapter) -> tuple[Message, bytes]:
 
 def arrays(payload: bytes, *layout: tuple[type, tuple[int, ...]]) -> list[np.ndarray]:
     """Split `payload` into writable arrays of these (dtype, shape)s, which must fill it exactly."""
-    sizes = [np.dtype(dtype).itemsize * int(np.prod(shape)) for dtype, shape in layout]
-    if len(payload) != sum(sizes):
+    counts = [math.prod(shape) for _, shape in layout]
+    needed = sum(np.dtype(dtype).itemsize * count for (dtype, _), count in zip(layout, counts, strict=True))
+    if len(payload) != needed:
         raise TaskError(
-            f"the traffic episode process sent {len(payload)} bytes of arrays where {layout} needs {sum(sizes)}"
+            f"the traffic episode process sent {len(payload)} bytes of arrays where {layout} needs {needed}"
         )
     out, offset = [], 0
-    for (dtype, shape), size in zip(layout, sizes, strict=True):
-        out.append(
-            np.frombuffer(payload, dtype=dtype, count=size // np.dtype(dtype).itemsize, offset=offset)
-            .reshape(shape)
-            .copy()
-        )
-        offset += size
+    for (dtype, shape), count in zip(layout, counts, strict=True):
+        array = np.frombuffer(payload, dtype=dtype, count=count, offset=offset)
+        out.append(array.reshape(shape).copy())
+        offset += array.nbytes
     return out
