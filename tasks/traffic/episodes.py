@@ -17,12 +17,15 @@ import sys
 import threading
 import weakref
 from multiprocessing.connection import Connection
+from pathlib import Path
 
 from tasks.errors import TaskError
 from tasks.traffic import protocol as p
 from tasks.traffic.host import THREAD_VARIABLES
 from tasks.traffic.networks import sumo_home
 
+_ROOT = Path(__file__).resolve().parents[2]
+"""The folder holding the `tasks` package, so that the host imports this very code."""
 HOST_EXIT_SECONDS = 60
 """How long closing waits for the host to reap its episode processes before killing it."""
 
@@ -33,6 +36,7 @@ class Host:
     def __init__(self) -> None:
         ours, theirs = socket.socketpair()
         env = {**os.environ, "SUMO_HOME": str(sumo_home()), **dict.fromkeys(THREAD_VARIABLES, "1")}
+        env["PYTHONPATH"] = os.pathsep.join(part for part in (str(_ROOT), env.get("PYTHONPATH")) if part)
         # The host's stdout is this process's stderr: libsumo and SUMO print, and a learner's stdout is
         # its event stream.
         self.proc = subprocess.Popen(

@@ -1,23 +1,23 @@
 """The clean process that forks one process per traffic episode: `python -m tasks.traffic.host FD`.
 
 Why a process per episode: SUMO's outcome depends on where its objects lie in memory. Measured on
-cologne1 (docs/tasks-traffic.md): a simulation started in a fresh process gives the same result every
-time, but one started in a process where an earlier simulation ran and closed (libsumo.start after
+cologne1 (docs/tasks-traffic.md#determinism): a simulation started in a fresh process gives the same
+result every time, but one started where an earlier simulation ran and closed (libsumo.start after
 libsumo.close) reuses the memory that simulation freed, and a vehicle's turn across oncoming traffic
-then goes one way or the other by run: the same seed and the same actions diverge from the third or
-fourth episode. An allocator that never reuses memory makes every restart give the fresh-process result,
-one that fills new memory with junk changes nothing, and one that hands out addresses in falling order
-flips the results: SUMO orders something by address.
+then goes one way or the other by run: the same seed and actions diverged from the 2nd to 4th episode.
+An allocator that never reuses memory makes every restart give the fresh-process result, one that
+fills new memory with junk changes nothing, and one that hands out addresses in falling order flips
+the results: SUMO orders something by address.
 
 So no simulation ever runs twice in one process. This host imports libsumo and numpy, never starts SUMO,
 and does nothing between forks; each episode process it forks starts with the same memory, so episode k
-runs the same whatever ran before it, in this process tree or in another. The env sends the host one
-byte with the episode's socket attached (SCM_RIGHTS), once the host has sent its one byte saying it is
-ready; the forked child reads the request from that socket
-and serves the episode on it (tasks/traffic/protocol.py); the host closes its copy and goes back to
-waiting. When the env side closes the control socket, the host reaps its children and exits, so their
-CPU time counts in the process tree that started it. The host dies with the process that started it
-(parent-death signal), and each episode process with the host.
+runs the same whatever ran before it, in this process tree or in another. Once the host has sent one
+byte saying it is ready, the env sends it one byte with the episode's socket attached (SCM_RIGHTS); the
+forked child reads the request from that socket and serves the episode on it
+(tasks/traffic/protocol.py); the host closes its copy and goes back to waiting. When the env side
+closes the control socket, the host reaps its children and exits, so their CPU time counts in the
+process tree that started it. The host dies with the process that started it (parent-death signal),
+and each episode process with the host.
 """
 
 from __future__ import annotations
@@ -108,6 +108,8 @@ def _fork_episode(fd: int, children: set[int]) -> None:
         try:
             with Connection(fd) as conn:
                 serve(conn)
+        except (BrokenPipeError, ConnectionResetError):
+            pass  # the env closed its end mid-step (it ended the episode, or its process ended)
         except Exception:
             traceback.print_exc()
             status = 1
