@@ -184,7 +184,7 @@ def test_normalised_score_and_ablation_loss_use_the_measured_reference_and_spars
 
 def test_the_html_report_embeds_its_figures(experiment):
     html = (experiment.report / "report.html").read_text()
-    assert html.count('src="data:image/png;base64,') == 5
+    assert html.count('src="data:image/png;base64,') == 6
     assert "<td>full</td>" in html
 
 

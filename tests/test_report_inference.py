@@ -390,7 +390,7 @@ def test_an_agent_label_with_dollar_signs_is_drawn_as_text(tmp_path):
         json.loads((out / "tables.json").read_text())["reacher"]["scores"]["rows"][0][0]
         == "scripted:$x^{2$ costs $5$"
     )
-    assert len(list(out.glob("*.png"))) == 5
+    assert len(list(out.glob("*.png"))) == 6
 
 
 def test_a_corrupt_run_toml_is_a_sentence(tmp_path):

@@ -88,7 +88,7 @@ async def test_list_candidates_filters_by_failure_and_score_and_returns_only_the
     assert failed["candidates"] == [{"file": "iteration_001/reward2.py"}]
     scored = structured(await client.call_tool("list_candidates", {"min_score": 0.4}))
     assert [c["file"] for c in scored["candidates"]] == ["iteration_001/reward1.py"]
-    assert set(scored["candidates"][0]) == {"round", "file", "score", "failure"}
+    assert set(scored["candidates"][0]) == {"round", "file", "score", "failure", "stopped_at"}
     by_round = structured(
         await client.call_tool("list_candidates", {"round": 1, "sort": "round", "limit": 1})
     )

@@ -17,7 +17,14 @@ from arbo_mcp.experiments.example import EXAMPLE
 from arbo_mcp.experiments.launch import LocalLauncher, RayLauncher, lock_is_held
 from arbo_mcp.experiments.layout import ExperimentLayout, is_experiment
 from arbo_mcp.experiments.spec import load_spec
-from arbo_mcp.experiments.status import RUNNING, read_status, status_table, validated_count
+from arbo_mcp.experiments.status import (
+    RUNNING,
+    arm_totals,
+    arms_line,
+    read_status,
+    status_table,
+    validated_count,
+)
 from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.executor_options import ExecutorOptions, executor_options
 from arbo_mcp.host.tables import print_json, print_table, stdout_console
@@ -205,6 +212,7 @@ def status(directory: Path, as_json: bool) -> None:
                 "finished": done,
                 "validate_seeds": list(spec.validate_seeds),
                 "runs": [asdict(r) | {"finished": r.finished} for r in rows],
+                "arms": arm_totals(rows),
                 "baselines": baselines,
             }
         )
@@ -213,6 +221,7 @@ def status(directory: Path, as_json: bool) -> None:
     out = Console() if sys.stdout.isatty() else Console(width=160)
     title = f"experiment {spec.name}: {done}/{len(rows)} runs finished{validated_count(rows)} ({driving})"
     out.print(status_table(rows, title))
+    out.print(arms_line(rows), highlight=False)
     out.print("baselines: " + "; ".join(f"{b['key']}: {_shown(b)}" for b in baselines))
 
 

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextC
 import tasks
 from arbo_mcp.cli.options import model_options
 from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
-from arbo_mcp.cli.summary import extract_command, incumbent_line, summary_table, tokens_line
+from arbo_mcp.cli.summary import extract_command, incumbent_line, summary_table, tokens_line, unit_name
 from arbo_mcp.host import agents
 from arbo_mcp.host.agents import agent_sandbox
 from arbo_mcp.host.agents.agent_view import describe
@@ -25,6 +25,7 @@ from arbo_mcp.host.loop import Host, LoopProgress, create_run
 from arbo_mcp.host.model_options import OptionsError, check
 from arbo_mcp.host.rerun_options import RerunOptions, rerun_options
 from arbo_mcp.host.runconfig import NONE, NewRun, RunConfig, RunOptions, new_run_id, read_run_toml
+from arbo_mcp.host.spending import spent_line
 from arbo_mcp.host.tables import print_table, stdout_console
 from arbo_mcp.workspace import Mode, Observation, ObservationLog, RunLayout, WorkspaceError
 from arbo_mcp.workspace.variants import Variant
@@ -66,8 +67,8 @@ class _Bars(LoopProgress):
     "--resume",
     type=RunDir(),
     help="Continue the run in this directory (or with this id under --runs-dir); other options but "
-    "--executor, --ray-address, --ray-wait and the Rerun ones are ignored, except --history and "
-    "--schedule, which are refused if they differ from the run's.",
+    "--executor, --ray-address, --ray-wait and the Rerun ones are ignored, except --history, "
+    "--schedule and --prune, which are refused if they differ from the run's.",
 )
 @executor_options
 @rerun_options
@@ -124,6 +125,7 @@ def run(
     print_table(summary_table(observations, host.task.spec.metric.key), out)
     if (line := tokens_line(observations)) is not None:
         out.print(line)
+    out.print(spent_line(host.spent, host.config, unit_name(host.config)))
     out.print(incumbent_line(host.incumbent, host.samples_used, host.attempts_used, host.config))
     if host.incumbent is not None:
         out.print(f"take it out: {extract_command(root, host.incumbent)}", highlight=False)
@@ -164,10 +166,15 @@ def _new_config(given: dict[str, Any], new: dict[str, Any], runs_dir: Path) -> R
 
 def _refuse_changed_switches(root: Path, given: dict[str, Any]) -> None:
     """A resumed search keeps the switches it started with: a switch given with --resume that differs
-    from the one frozen in run.toml is an error, since half a search under each variant measures
-    neither. Switches not given are not compared (they were not asked for)."""
-    frozen = _frozen(root).variant
-    for option, kept in (("history", frozen.history), ("schedule", frozen.schedule)):
+    from the one frozen in run.toml is an error, since half a search under each variant (or stopping
+    rule) measures neither. Switches not given are not compared (they were not asked for)."""
+    frozen = _frozen(root)
+    kept_switches = (
+        ("history", frozen.variant.history),
+        ("schedule", frozen.variant.schedule),
+        ("prune", frozen.prune),
+    )
+    for option, kept in kept_switches:
         if option not in given or given[option] == kept:
             continue
         flag, asked = f"--{option}", given[option]

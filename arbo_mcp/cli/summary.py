@@ -2,6 +2,8 @@
 
 `arbo run` prints the same table when the search ends; this command prints it for any run, finished,
 running or crashed, as a table or (`--json`) as the observation lines' own fields without the curves.
+Both say what the search cost: the training its candidates spent (in the task's budget unit), how many
+a stopping rule ended early, and their CPU-hours (host/spending.py), all read from the log.
 """
 
 from __future__ import annotations
@@ -16,10 +18,11 @@ from arbo_mcp.cli.run_dir import RunDir, runs_dir_option
 from arbo_mcp.host.errors import HostError
 from arbo_mcp.host.loop import incumbent_of
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
+from arbo_mcp.host.spending import Spent, spent_line, unit_of
 from arbo_mcp.host.tables import listing, print_json, print_table, stdout_console
 from arbo_mcp.workspace import Incumbent, Observation, ObservationLog, RunLayout, WorkspaceError
 
-__all__ = ["extract_command", "incumbent_line", "summary", "summary_table", "tokens_line"]
+__all__ = ["extract_command", "incumbent_line", "summary", "summary_table", "tokens_line", "unit_name"]
 
 
 @click.command("summary")
@@ -52,6 +55,7 @@ def summary(run: Path, runs_dir: Path, as_json: bool) -> None:
     print_table(summary_table(observations, key), out)
     if (line := tokens_line(observations)) is not None:
         out.print(line)
+    out.print(spent_line(Spent.of(observations), config, unit_name(config)))
     out.print(incumbent_line(incumbent, samples, attempts, config))
     if incumbent is not None:
         out.print(f"take it out: {extract_command(root, incumbent)}", highlight=False)
@@ -60,7 +64,8 @@ def summary(run: Path, runs_dir: Path, as_json: bool) -> None:
 def summary_json(
     root: Path, config: RunConfig, observations: list[Observation], incumbent: Incumbent | None
 ) -> dict[str, Any]:
-    """The run as JSON: the observation lines' fields (their published names), candidates without curves."""
+    """The run as JSON: the observation lines' fields (their published names), candidates without curves,
+    and what the search cost."""
     rounds = []
     for o in observations:
         line = o.model_dump(mode="json", exclude={"raw"})
@@ -77,11 +82,34 @@ def summary_json(
         "max_attempts": config.max_attempts,
         "samples_used": observations[-1].samples_used if observations else 0,
         "attempts_used": observations[-1].attempts_used if observations else 0,
+        "prune": config.prune,
+        "train_budget": config.train_budget,
+        **spent_json(Spent.of(observations), config),
         "incumbent": None
         if incumbent is None
         else {**incumbent.model_dump(mode="json"), "extract": extract_command(root, incumbent)},
         "rounds": rounds,
     }
+
+
+def spent_json(spent: Spent, config: RunConfig) -> dict[str, Any]:
+    """What a run cost, as `--json` gives it."""
+    return {
+        "trained": spent.trained,
+        "train_unit": unit_name(config),
+        "stopped": spent.stopped,
+        "cpu_seconds": spent.cpu_seconds,
+        "cpu_hours": spent.cpu_hours,
+    }
+
+
+def unit_name(config: RunConfig) -> str:
+    """The run's budget unit (`timesteps` or `training episodes`); `units` for a task not registered here."""
+    import tasks
+
+    if config.task not in tasks.registered():
+        return "units"
+    return unit_of(tasks.make(config.task).spec.profile(config.profile))
 
 
 def extract_command(root: Path, incumbent: Incumbent) -> str:
@@ -90,8 +118,10 @@ def extract_command(root: Path, incumbent: Incumbent) -> str:
 
 
 def summary_table(observations: list[Observation], key: str) -> Table:
-    """One row per round; the metric column is the round's best score (the observation line's `reward`)."""
+    """One row per round; the metric column is the round's best score (the observation line's `reward`,
+    over its fully trained candidates); `stopped` (candidates a stopping rule ended early) where any was."""
     with_tokens = any(o.tokens is not None for o in observations)
+    with_stops = any(c.stopped_at is not None for o in observations for c in o.raw.candidates)
     columns = ["round", "mode", "decision", key, "samples", "attempts", "branch", "commit", "events"]
     rows = []
     for o in observations:
@@ -106,9 +136,12 @@ def summary_table(observations: list[Observation], key: str) -> Table:
                 o.branch or "-",
                 (o.commit or "-")[:12],
                 ", ".join(e.kind for e in o.events) or "-",
+                *([str(sum(c.stopped_at is not None for c in o.raw.candidates))] if with_stops else []),
                 *([_tokens(o)] if with_tokens else []),
             ]
         )
+    if with_stops:
+        columns.append("stopped")
     if with_tokens:
         columns.append("tokens in/out")
     return listing(*columns, keys=1, rows=rows)

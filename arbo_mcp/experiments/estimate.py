@@ -12,8 +12,13 @@ without one is named, and its trainings are left out of the totals, which then s
 
     CPU-hours = sum over (task, profile) of t * (s * candidates + reference trainings + validations) / 3600
 
-where s is the expected share of its profile a candidate trains (1: every candidate trains its whole
-profile, the only protocol today; `RunWork.share`). A reference point counts as one training when it
+where s is the share of its profile a planned candidate trains (`RunWork.share`, `training_share`): 1,
+every candidate trains its whole profile; with a training budget of N units (u a profile) s is what N
+allows: under `--prune none` the rounds of N_max full trainings it opens, N_max * ceil(N / (N_max u)),
+over the candidates; under a stopping rule at most ((N - 1) / u + N_max) over them (a round opens while
+less than N is spent, and trains all its candidates). Under a stopping rule s stays 1 otherwise, so the
+totals are an upper bound and say "at most": what a rule saves depends on the candidates (see
+docs/pruning.md for the replayed shares). A reference point counts as one training when it
 trains or simulates the profile's episodes (`reference`, `sparse`, `fixed_time`), and as none when it only
 scores (`untrained`, `do_nothing`: a few held-out episodes). For the wall time, with P = --parallel and
 S = max(CPUs, P) slots, a run gets c = min(N_max, max(1, S // P)) CPUs and its rounds of N_max
@@ -38,6 +43,7 @@ from arbo_mcp.experiments.layout import ExperimentLayout
 from arbo_mcp.experiments.spec import ExperimentSpec
 from arbo_mcp.experiments.status import read_status
 from arbo_mcp.host.errors import HostError
+from arbo_mcp.host.runconfig import RunOptions
 
 SCORES_ONLY = (bl.UNTRAINED, bl.DO_NOTHING)
 """Reference points that train nothing and simulate no training episodes: they only score a policy."""
@@ -56,7 +62,11 @@ class RunWork:
     validations: int
     validations_left: int
     share: float = 1.0
-    """Expected share of its profile each candidate trains: 1, every candidate trains all of it."""
+    """Share of its profile each planned candidate trains (`training_share`)."""
+    share_left: float = 1.0
+    """The same for the candidates left to do."""
+    pruned: bool = False
+    """The run has a stopping rule: its share is an upper bound."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +114,8 @@ class Estimate:
     """Over the lines that have a time per candidate."""
     wall_hours: float
     unmeasured: list[str]
+    pruned: bool = False
+    """Some run has a stopping rule: the totals are upper bounds."""
     """`task (profile)` of the lines without a time per candidate, left out of both totals."""
 
 
@@ -112,11 +124,12 @@ def plan(spec: ExperimentSpec, layout: ExperimentLayout) -> Plan:
     started = layout.root.is_dir()
     runs = []
     for run in spec.runs():
-        left = run.run.budget
+        left, trained = run.run.budget, 0
         validations_left = len(spec.validate_seeds)
         if started:
             status = read_status(run.key, layout.run_root(run.key), run.arm, run.task, run.seed)
             left = 0 if status.finished else max(0, run.run.budget - status.samples)
+            trained = status.trained
             if spec.validate_seeds:
                 found = va.stage(layout.run_root(run.key), spec.validate_seeds)
                 done = found.state not in (*va.TO_MAKE, va.WAITING, va.FAILED)
@@ -131,6 +144,9 @@ def plan(spec: ExperimentSpec, layout: ExperimentLayout) -> Plan:
                 left,
                 len(spec.validate_seeds),
                 validations_left,
+                share=training_share(run.run, run.run.budget),
+                share_left=training_share(run.run, left, trained),
+                pruned=run.run.prune != "none",
             )
         )
     points = []
@@ -140,6 +156,24 @@ def plan(spec: ExperimentSpec, layout: ExperimentLayout) -> Plan:
                 PointWork(task, profile, which, not started or _not_kept(layout, task, profile, which, seed))
             )
     return Plan(runs, points, started)
+
+
+def training_share(options: RunOptions, candidates: int, trained: int = 0) -> float:
+    """s: the share of its profile each of `candidates` planned candidates trains, where a training
+    budget (`trained` of it already spent) allows fewer full trainings; 1 without one (the module says
+    how)."""
+    if options.train_budget is None or candidates == 0:
+        return 1.0
+    left = options.train_budget - trained
+    if left <= 0:
+        return 0.0
+    budget = tasks.make(options.task).spec.profile(options.profile)
+    units = budget.episodes or budget.timesteps
+    if options.prune == "none":
+        trainings = options.n_max * math.ceil(left / (options.n_max * units))
+    else:
+        trainings = (left - 1) / units + options.n_max
+    return min(1.0, trainings / candidates)
 
 
 def _not_kept(layout: ExperimentLayout, task: str, profile: str, which: str, seed: int) -> bool:
@@ -159,7 +193,7 @@ def estimate(plan: Plan, parallel: int, cpus: int, left: bool = False) -> Estima
         t = seconds[(task, profile)]
         runs = [r for r in plan.runs if (r.task, r.profile) == (task, profile)]
         candidates = sum(r.candidates_left if left else r.budget for r in runs)
-        trained = sum((r.candidates_left if left else r.budget) * r.share for r in runs)
+        trained = sum(r.candidates_left * r.share_left if left else r.budget * r.share for r in runs)
         points = sum(
             p.trains and (p.left or not left) for p in plan.points if (p.task, p.profile) == (task, profile)
         )
@@ -182,6 +216,7 @@ def estimate(plan: Plan, parallel: int, cpus: int, left: bool = False) -> Estima
         sum(line.cpu_hours or 0.0 for line in lines),
         wall / 3600,
         [f"{line.task} ({line.profile})" for line in lines if line.seconds is None],
+        pruned=any(r.pruned for r in plan.runs),
     )
 
 
@@ -195,7 +230,7 @@ def _run_wall(run: RunWork, t: float, per_run: int, left: bool) -> float:
     candidates = run.candidates_left if left else run.budget
     full, last = divmod(candidates, run.n_max)
     rounds = [run.n_max] * full + ([last] if last else [])
-    searching = sum(math.ceil(size / cpus) for size in rounds) * t * run.share
+    searching = sum(math.ceil(size / cpus) for size in rounds) * t * (run.share_left if left else run.share)
     seeds = run.validations_left if left else run.validations
     validating = math.ceil(seeds / min(seeds, per_run)) * t if seeds else 0.0
     return searching + validating
@@ -230,10 +265,16 @@ def estimate_table(found: Estimate, title: str) -> Table:
 
 def summary(found: Estimate, parallel: int, where: str) -> str:
     """The totals in a sentence, saying what they leave out."""
+    about = "at most" if found.pruned else "about"
     text = (
-        f"about {found.cpu_hours:.1f} CPU-hours of training, {_hours(found.wall_hours)} of wall time at "
+        f"{about} {found.cpu_hours:.1f} CPU-hours of training, {_hours(found.wall_hours)} of wall time at "
         f"--parallel {parallel} on {where} (agents' own time not counted)"
     )
+    if found.pruned:
+        text += (
+            "; a stopping rule (--prune) trains some candidates less than their profile, which the totals "
+            "count whole: docs/pruning.md has the shares it saved on recorded searches"
+        )
     if found.unmeasured:
         text += (
             f"; not counted: {', '.join(found.unmeasured)}, which has no measured time per candidate "

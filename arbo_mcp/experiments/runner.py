@@ -46,6 +46,7 @@ from arbo_mcp.experiments.status import (
     STOPPED,
     WAITING,
     RunStatus,
+    arms_line,
     read_status,
     started,
     status_table,
@@ -353,7 +354,7 @@ class ExperimentRunner:
             f"{sum(r.state == RUNNING for r in rows)} running "
             f"(parallel {self.parallel}, {self.launcher.where(self.capacity)})"
         )
-        parts = [status_table(rows, title)]
+        parts = [status_table(rows, title), Text(arms_line(rows))]
         pending = [f"{b.key}: {state}" for b, state in self._baselines.values()]
         if pending:
             parts.append(Text("baselines: " + "; ".join(pending)))

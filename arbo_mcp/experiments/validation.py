@@ -27,6 +27,7 @@ from arbo_mcp.host.errors import HostError, UntrustedRecordError
 from arbo_mcp.host.key import load_key
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
 from arbo_mcp.host.signed_record import VALIDATION, read_signed
+from arbo_mcp.host.spending import Spent
 from arbo_mcp.host.validate import ValidationResult, validation_path
 from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, RunLayout, read_observations
 
@@ -97,10 +98,11 @@ def unusable(validation: ValidationResult, config: RunConfig, best: CandidateRec
 
 
 def incumbent_of(candidates: list[CandidateRecord]) -> CandidateRecord | None:
-    """The highest-scoring candidate, the earliest of equals: what `arbo validate` retrains."""
+    """The highest-scoring fully trained candidate, the earliest of equals: what `arbo validate` retrains
+    (a candidate a stopping rule ended early is never the incumbent)."""
     best = None
     for candidate in candidates:
-        if candidate.ok and (best is None or candidate.score > best.score):
+        if candidate.fully_trained and (best is None or candidate.score > best.score):
             best = candidate
     return best
 
@@ -116,8 +118,7 @@ def stage(root: Path, seeds: tuple[int, ...]) -> ValidationStage:
         observations = read_observations(layout.observations)
     except (HostError, ChainBrokenError) as exc:
         return ValidationStage(FAILED, asked, note=str(exc))
-    last = observations[-1] if observations else None
-    if last is None or (last.samples_used < config.budget and last.attempts_used < config.max_attempts):
+    if not observations or not Spent.of(observations).finished(config):
         return ValidationStage(WAITING, asked)
     best = incumbent_of([c for o in observations for c in o.raw.candidates])
     if best is None:

@@ -62,6 +62,7 @@ from arbo_mcp.host.round_evaluation import RoundEvaluator
 from arbo_mcp.host.round_progress import RoundProgress
 from arbo_mcp.host.runconfig import read_run_toml
 from arbo_mcp.host.session import Sessions, kill_orphan
+from arbo_mcp.host.spending import Spent
 from arbo_mcp.shared.vocabulary import NO_STEERING
 from arbo_mcp.workspace import (
     CandidateRecord,
@@ -99,7 +100,8 @@ class LoopProgress:
 
 
 class Host:
-    """One run's trusted side. `run()` plays rounds until the samples or the attempts are spent."""
+    """One run's trusted side. `run()` plays rounds until the samples, the attempts or the training are
+    spent (host/spending.py)."""
 
     def __init__(
         self,
@@ -159,8 +161,12 @@ class Host:
         return self.observations[-1].attempts_used if self.observations else 0
 
     @property
+    def spent(self) -> Spent:
+        return Spent.of(self.observations)
+
+    @property
     def finished(self) -> bool:
-        return self.samples_used >= self.config.budget or self.attempts_used >= self.config.max_attempts
+        return self.spent.finished(self.config)
 
     @property
     def incumbent(self) -> Incumbent | None:
@@ -207,7 +213,7 @@ class Host:
         evaluated = self.journal.last(EvaluationDone, n)
         if evaluated is None:
             evaluated = self._journal(EvaluationDone(round=n, results=self._evaluate(n, mode, check)))
-        if self.sessions.running and self._last_round(len(evaluated.results)):
+        if self.sessions.running and self.spent.after(evaluated.results).finished(self.config):
             self.sessions.end(n, lambda: self._publish_done(n, mode))
         self._append(n, check, evaluated.results)
         if self.variant.mirror:
@@ -323,12 +329,6 @@ class Host:
             "be trained again)"
         )
 
-    def _last_round(self, scored: int) -> bool:
-        return (
-            self.samples_used + scored >= self.config.budget
-            or self.attempts_used + 1 >= self.config.max_attempts
-        )
-
     # Records: the journal (with its restore check), round.json, the workspace mirror.
 
     def _check_mirror(self, n: int) -> None:
@@ -387,6 +387,8 @@ class Host:
             samples_max=self.config.budget,
             attempts_used=self.attempts_used,
             attempts_max=self.config.max_attempts,
+            trained_used=self.spent.trained,
+            train_max=self.config.train_budget,
             bootstrap_sha=self.bootstrap_sha,
             incumbent=self._shown_incumbent,
             deadline=deadline,

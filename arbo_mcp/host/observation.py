@@ -7,9 +7,11 @@ Pure: the same entries and the same earlier lines give the same line, which is w
 round append exactly the line the crashed host would have.
 
 - decision: `no_commit` when the round has no valid commit; else `accepted` when its best score (its
-  `reward`, over the candidates that scored) beats the incumbent's, or no incumbent exists; else
-  `rejected`. The incumbent is the best candidate of the latest accepted round, which the rule makes
-  the best so far.
+  `reward`, over the candidates that trained their whole profile and scored) beats the incumbent's, or
+  no incumbent exists; else `rejected`. The incumbent is the best fully trained candidate of the latest
+  accepted round, which the rule makes the best so far. A candidate a stopping rule (--prune) ended early
+  is scored on a partial curve, for the agent to learn from, but counts in neither: a round of stopped
+  candidates alone is `rejected`, and the incumbent a run returns trained its whole profile.
 - budget: a round costs one attempt and one sample per candidate it trained (failures and repeats too).
 - events: the round's journalled host events, then the commit check's (files dropped, an invalid commit).
 - tokens: the round's `agent_done` tokens, plus those a session reported on its way out when it ended
@@ -39,7 +41,7 @@ def observation_of(
     }
     if check.commit is None:
         return Observation(decision="no_commit", reward=None, **common)
-    scores = [r.score for r in records if r.ok]
+    scores = [r.score for r in records if r.fully_trained]
     reward = max(scores) if scores else None
     incumbent = incumbent_of(before)
     accepted = reward is not None and (incumbent is None or reward > incumbent.score)
@@ -55,11 +57,12 @@ def observation_of(
 
 
 def incumbent_of(observations: list[Observation]) -> Incumbent | None:
-    """The best candidate of the latest accepted round (the acceptance rule makes it the best so far)."""
+    """The best fully trained candidate of the latest accepted round (the acceptance rule makes it the
+    best so far)."""
     incumbent = None
     for observation in observations:
         if observation.decision == "accepted":
-            best = max((c for c in observation.raw.candidates if c.ok), key=lambda c: c.score)
+            best = max((c for c in observation.raw.candidates if c.fully_trained), key=lambda c: c.score)
             incumbent = Incumbent(file=best.file, score=best.score, commit=observation.commit)
     return incumbent
 

@@ -275,7 +275,7 @@ def search_rows(observations: Sequence[Observation], key: str) -> Iterator[dict[
     for o in observations:
         incumbent = None
         if o.decision == "accepted":
-            top = max((c for c in o.raw.candidates if c.ok), key=lambda c: c.score)
+            top = max((c for c in o.raw.candidates if c.fully_trained), key=lambda c: c.score)
             best = top.score
             incumbent = (
                 f"**Incumbent** since round {o.round}: `{top.file}`, {key} **{top.score:.4f}**, "
@@ -288,6 +288,7 @@ def search_rows(observations: Sequence[Observation], key: str) -> Iterator[dict[
         for c in o.raw.candidates:
             text += f"\n  {c.file}: " + (f"{c.score:.4f}" if c.ok else f"failed ({c.error.kind})")
             text += " (duplicate: not retrained)" if c.duplicate else ""
+            text += f" (stopped at {c.stopped_at} by {c.stop_rule})" if c.stopped_at is not None else ""
         for e in o.events:
             text += f"\n  event {e.kind}: {e.message}"
         level = {"accepted": "INFO", "rejected": "DEBUG", "no_commit": "WARN"}[o.decision]

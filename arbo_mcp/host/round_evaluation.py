@@ -7,6 +7,11 @@ of this run's own log scored (`scored_codes`): anything else trains, even if an 
 run's key is ignored and named in an event. A repeat (code already scored, in this round or an
 earlier one) comes back from the oracle marked `duplicate`; the host names the file it repeats
 (`duplicate_of`). A Ray executor that loses its cluster mid-round journals `evaluation_interrupted`.
+
+Under `--prune median|halving` the oracle gets the stopping rule and its evidence (`pruning`): the
+acceptance curves of the run's fully trained candidates of the rounds before this one, read from the
+host's own log, so a resumed round is given the same evidence and stops the same candidates. Under
+`--prune none` it gets none, and every candidate trains its whole profile, as before the option existed.
 """
 
 from __future__ import annotations
@@ -82,13 +87,27 @@ class RoundEvaluator:
 
         scored = scored_codes(observations)
         cache = oracle.ResultCache(self.layout.cache, key=self.key, only=frozenset(scored))
-        results = self.oracle_batch(n, batch, cache, progress)
+        results = self.oracle_batch(n, batch, cache, progress, self.pruning(observations))
         events = cache_rejections(cache.rejected)
         records = [CandidateRecord.model_validate(result.model_dump()) for result in results]
         return named_duplicates(records, scored), events
 
-    def oracle_batch(self, n: int, batch: list[tuple[str, str]], cache: Any, progress: Progress) -> list[Any]:
-        """The one call into the oracle: train and score `batch`, the cache around it."""
+    def pruning(self, observations: list[Observation]) -> Any:
+        """The oracle's `Pruning` for a round after `observations`: the run's rule and the curves of the
+        candidates those rounds trained fully; None under `--prune none`."""
+        if self.config.prune == "none":
+            return None
+        import oracle
+        import tasks
+
+        key = tasks.make(self.config.task).spec.metric.key
+        earlier = [c for o in observations for c in o.raw.candidates]
+        return oracle.Pruning(self.config.prune, history=oracle.fully_trained_curves(earlier, key))
+
+    def oracle_batch(
+        self, n: int, batch: list[tuple[str, str]], cache: Any, progress: Progress, pruning: Any = None
+    ) -> list[Any]:
+        """The one call into the oracle: train and score `batch`, the cache around it, under `pruning`."""
         import oracle
 
         config = self.config
@@ -103,7 +122,9 @@ class RoundEvaluator:
             )
             for file, code in batch
         ]
-        return oracle.evaluate_batch(jobs, cache=cache, progress=progress, executor=self._executor(n))
+        return oracle.evaluate_batch(
+            jobs, cache=cache, progress=progress, executor=self._executor(n), pruning=pruning
+        )
 
     def _executor(self, n: int) -> Any:
         import oracle

@@ -44,6 +44,9 @@ def default_n_max(agent: str, settings: list[str]) -> int:
     return own_n_max(agent, settings) or DEFAULT_N_MAX
 
 
+Prune = Literal["none", "median", "halving"]
+"""`--prune`: none, or one of the oracle's stopping rules (`oracle.STOP_RULES`, which a test compares)."""
+
 RunId = Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")]
 """A run directory's name: letters, digits, '.', '_' and '-', at most 100, starting with a letter or
 digit. (pydantic matches with Rust's regex, where `$` is the end of the text: no trailing newline.)"""
@@ -76,12 +79,22 @@ class RunOptions(BaseModel):
         ),
     ]
     """Candidates per round: the most candidate files one round may hold."""
+    train_budget: Annotated[int | None, Field(ge=1), Option(metavar="N")] = None
+    """Training over the whole search, in the task's budget unit (timesteps, or training episodes for
+    traffic): no round opens once the run's candidates have trained N (the sum of their `trained`), so
+    the last round may pass it. Unset, only the sample and attempt budgets end the search."""
     schedule: Annotated[ScheduleConfig, Option(keys=(("kind", "schedule"),))] = ScheduleConfig()
     """The schedule's kind and ψ's constants n0, mu, nu (the options `schedule`, `n0`, `mu`, `nu`)."""
     history: History = "full"
     """What the agent may read of the search: the full history, no belief (analysis.md), no observations
     (only the incumbent and the last round), or observations through a retriever (embedding similarity
     or the Generative Agents rule). See docs/ablations.md."""
+    prune: Prune = "none"
+    """Stop hopeless candidates early (docs/pruning.md): none trains every candidate its whole profile
+    (the paper's protocol); median stops one whose best so far trails the median of the run's fully
+    trained candidates at the same point by more than a margin; halving keeps the better half of each
+    round at 1/4 and 1/2 of the budget, and whatever is within the margin of the cut. A stopped candidate
+    is scored on the checkpoints it reached and never becomes the incumbent."""
     agent: str = SCRIPTED
     """The proposer: scripted (offline proposer), claude, codex, gemini, openai (built-in loop over any
     Chat Completions endpoint), baseline:eureka|revolve|rf-agent|rstar|shinka (a baseline search method

@@ -151,7 +151,8 @@ def parse_seeds(spec: str) -> list[int]:
 
 
 def find_incumbent(layout: RunLayout) -> tuple[ValidatedCandidate, str]:
-    """The highest-scoring candidate of the host's log (ties: the earliest) and its committed code."""
+    """The highest-scoring fully trained candidate of the host's log (ties: the earliest; never one a
+    stopping rule ended early) and its committed code."""
     import oracle
 
     if not layout.run_toml.is_file():
@@ -162,7 +163,7 @@ def find_incumbent(layout: RunLayout) -> tuple[ValidatedCandidate, str]:
     best = None
     for observation in log.read():
         for candidate in observation.raw.candidates:
-            if candidate.ok and (best is None or candidate.score > best[1].score):
+            if candidate.fully_trained and (best is None or candidate.score > best[1].score):
                 best = (observation, candidate)
     if best is None:
         raise NoIncumbentError(

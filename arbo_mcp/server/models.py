@@ -18,6 +18,11 @@ CandidateField = Literal[
     "code_sha",
     "seconds",
     "timesteps",
+    "trained",
+    "cpu_seconds",
+    "stopped_at",
+    "stop_rule",
+    "stop_reason",
     "mode",
     "decision",
     "branch",
@@ -27,7 +32,7 @@ CandidateField = Literal[
 ]
 """Columns `list_candidates` can return."""
 
-DEFAULT_CANDIDATE_FIELDS: tuple[CandidateField, ...] = ("round", "file", "score", "failure")
+DEFAULT_CANDIDATE_FIELDS: tuple[CandidateField, ...] = ("round", "file", "score", "failure", "stopped_at")
 
 
 class Page(BaseModel):
@@ -47,7 +52,8 @@ class RoundSummary(BaseModel):
     mode: Mode = Field(description="explore or exploit.")
     decision: Decision = Field(description="accepted, rejected or no_commit.")
     best_score: float | None = Field(
-        description="The best score of the round's candidates (the observation line's `reward`); None if none scored."
+        description="The best score of the round's fully trained candidates (the observation line's "
+        "`reward`; a candidate stopped early never counts); None if none of them scored."
     )
     commit: str | None = Field(description="The round's commit.")
     branch: str | None = Field(description="Branch of the round's commit.")
@@ -56,7 +62,10 @@ class RoundSummary(BaseModel):
     attempts_used: int = Field(description="Attempts spent so far, this round included.")
     candidates: int = Field(description="How many candidates the round trained.")
     failed: int = Field(description="How many of them failed (no score).")
-    best_file: str | None = Field(description="The round's best-scoring candidate file.")
+    stopped: int = Field(
+        description="How many of them a stopping rule ended early (scored on a partial curve)."
+    )
+    best_file: str | None = Field(description="The round's best-scoring fully trained candidate file.")
     events: list[HostEvent] = Field(description="What the host did or saw besides training.")
 
 
@@ -97,6 +106,19 @@ class CandidateDetail(BaseModel):
     code_sha: str = Field(description="Hash of the normalised code.")
     seconds: float = Field(description="Wall time of the evaluation.")
     timesteps: int = Field(description="Timesteps trained.")
+    trained: int = Field(
+        description="What it cost in the task's budget unit (timesteps, or training episodes); 0 for a duplicate."
+    )
+    cpu_seconds: float = Field(description="CPU time of its processes; 0 for a duplicate.")
+    stopped_at: int | None = Field(
+        description="Where a stopping rule ended its training (budget unit); None if it trained its whole "
+        "budget. A stopped candidate's score is the best of the checkpoints it reached, and it is never "
+        "the incumbent."
+    )
+    stop_rule: str | None = Field(description="The rule that stopped it (median or halving); None if none.")
+    stop_reason: str | None = Field(
+        description="Its best score where it stopped, and the cut and margin it fell below; None if none."
+    )
     code: str | None = Field(description="The code as committed; None if the commit no longer holds it.")
 
 

@@ -135,7 +135,7 @@ def select_candidates(
 
 def summarise(o: Observation) -> RoundSummary:
     """A round's line without its candidates' records."""
-    scored = [c for c in o.raw.candidates if c.score is not None]
+    scored = [c for c in o.raw.candidates if c.fully_trained]
     return RoundSummary(
         round=o.round,
         mode=o.mode,
@@ -148,6 +148,7 @@ def summarise(o: Observation) -> RoundSummary:
         attempts_used=o.attempts_used,
         candidates=len(o.raw.candidates),
         failed=sum(1 for c in o.raw.candidates if not c.ok),
+        stopped=sum(1 for c in o.raw.candidates if c.stopped_at is not None),
         best_file=max(scored, key=lambda c: c.score).file if scored else None,
         events=list(o.events),
     )
@@ -227,7 +228,7 @@ def register(server: MCPServer, variant: Variant) -> None:
         descending: Annotated[bool, Field(description="Highest score / latest round first.")] = True,
         fields: Annotated[
             list[CandidateField] | None,
-            Field(description="Columns to return; default round, file, score, failure."),
+            Field(description="Columns to return; default round, file, score, failure, stopped_at."),
         ] = None,
         limit: Limit = 50,
         cursor: Cursor = None,
@@ -236,7 +237,8 @@ def register(server: MCPServer, variant: Variant) -> None:
         only the `fields` asked for. Paginated.
 
         Metrics and curve names are large: ask for them when needed. Unscored candidates come last when
-        sorting by score."""
+        sorting by score. A candidate with a `stopped_at` was ended early by the run's stopping rule: its
+        score is of a partial training (stop_reason says why) and it is never the incumbent."""
         chosen = list(dict.fromkeys(fields or DEFAULT_CANDIDATE_FIELDS))
         history = lifespan_state(ctx).history
         with refusals():
@@ -285,6 +287,11 @@ def register(server: MCPServer, variant: Variant) -> None:
             code_sha=record.code_sha,
             seconds=record.seconds,
             timesteps=record.timesteps,
+            trained=record.trained,
+            cpu_seconds=record.cpu_seconds,
+            stopped_at=record.stopped_at,
+            stop_rule=record.stop_rule,
+            stop_reason=record.stop_reason,
             code=code,
         )
 

@@ -3,12 +3,13 @@ time: how much budget is left, how far this round's training has come, whether t
 last round where the run's history allows it.
 
 round.json is the host's record; the view adds what follows from it (`rounds_left`, `samples_left`,
-`finished`) and, under the histories that serve the observation log, a summary of the log's last line.
+`finished`, and `train_left` where results are shown) and, under the histories that serve the observation log, a summary of the log's last line.
 Its `last_round` field depends on the variant, and so does the model: the full line under
 `no-observations` (the one past round that history shows), a summary under `full` and `no-belief`, and
 no field at all under the retrieval histories, whose observations come only through `retrieve_history`.
-Under `none` (the IID control) the round has no incumbent and no training progress either
-(`RoundWithoutResults`): nothing in it depends on an earlier round's result.
+Under `none` (the IID control) the round has no incumbent, no training progress and no training spent
+either (`RoundWithoutResults`): nothing in it depends on an earlier round's result (what a candidate
+trained depends on whether it failed or was stopped).
 """
 
 from __future__ import annotations
@@ -52,7 +53,10 @@ class RoundWithoutResults(BaseModel):
     samples_left: int = Field(description="Samples not spent yet, this round's included.")
     attempts_used: int = Field(description="Rounds spent before this round.")
     attempts_max: int = Field(description="Round budget of the whole run, rounds without a commit included.")
-    rounds_left: int = Field(description="Rounds still to play, this one included; 0 once finished.")
+    rounds_left: int = Field(
+        description="Rounds still to play at most, this one included (a training budget, where the run "
+        "has one, may end it sooner); 0 once finished."
+    )
     bootstrap_sha: str = Field(description="The bootstrap commit; explore branches start here.")
     deadline: datetime | None = Field(description="When the host stops waiting for this round's commit.")
 
@@ -60,9 +64,24 @@ class RoundWithoutResults(BaseModel):
 class RoundView(RoundWithoutResults):
     """The published round: mode, steering, state, budget used and left, incumbent, training progress."""
 
-    incumbent: Incumbent | None = Field(description="Best candidate so far (file, score, commit); None yet.")
+    incumbent: Incumbent | None = Field(
+        description="Best fully trained candidate so far (file, score, commit); None yet. A candidate a "
+        "stopping rule ended early is never the incumbent."
+    )
     progress: list[CandidateProgress] = Field(
         description="While evaluating: timesteps trained so far per candidate, every few seconds."
+    )
+    trained_used: int = Field(
+        description="Training spent before this round by the run's candidates, in the task's budget unit "
+        "(timesteps, or training episodes for a task budgeted in episodes)."
+    )
+    train_max: int | None = Field(
+        description="Training budget of the whole run in that unit; no round opens once it is spent. None "
+        "without one."
+    )
+    train_left: int | None = Field(
+        description="train_max minus trained_used (0 once spent): this round trains all its candidates "
+        "whatever is left; None without a training budget."
     )
 
 
@@ -72,6 +91,10 @@ class CandidateLine(BaseModel):
     file: str = Field(description="Workspace path, e.g. iteration_003/reward2.py.")
     score: float | None = Field(description="Acceptance score; None if it failed.")
     failure: FailureKind | None = Field(description="The named failure, or None.")
+    stopped_at: int | None = Field(
+        description="Where a stopping rule ended its training (budget unit): its score is then of a "
+        "partial curve; None if it trained its whole budget."
+    )
 
 
 class LastRound(BaseModel):
@@ -118,9 +141,16 @@ def round_view(state: RoundState, variant: Variant, history: HistoryIndex) -> Ro
     samples_left = state.samples_max - state.samples_used
     rounds_left = 0 if finished else max(0, min(state.attempts_max - state.attempts_used, samples_left))
     model = view_model(variant)
-    withheld = {"last_round"} if issubclass(model, RoundView) else {"last_round", "incumbent", "progress"}
+    withheld = (
+        {"last_round"}
+        if issubclass(model, RoundView)
+        else {"last_round", "incumbent", "progress", "trained_used", "train_max"}
+    )
     fields = state.model_dump(exclude=withheld)
     fields |= {"finished": finished, "samples_left": samples_left, "rounds_left": rounds_left}
+    if issubclass(model, RoundView):
+        left = None if state.train_max is None else max(0, state.train_max - state.trained_used)
+        fields["train_left"] = left
     if model is RoundViewWithLine:
         line = state.last_round
         fields["last_round"] = line.model_dump(mode="json") if line is not None else None
@@ -137,7 +167,9 @@ def _summary(o: Observation) -> LastRound:
         decision=o.decision,
         best_score=o.reward,
         candidates=[
-            CandidateLine(file=c.file, score=c.score, failure=c.error.kind if c.error else None)
+            CandidateLine(
+                file=c.file, score=c.score, failure=c.error.kind if c.error else None, stopped_at=c.stopped_at
+            )
             for c in o.raw.candidates
         ],
     )

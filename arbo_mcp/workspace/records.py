@@ -180,6 +180,12 @@ class CandidateRecord(BaseModel):
     def ok(self) -> bool:
         return self.error is None and self.score is not None
 
+    @property
+    def fully_trained(self) -> bool:
+        """Scored on its whole profile: no failure, and no stopping rule (--prune) ended it early. Only
+        such a candidate counts in a round's `reward`, its acceptance and the incumbent."""
+        return self.ok and self.stopped_at is None
+
 
 class Raw(BaseModel):
     """The round's candidates, one record each, in file order."""
@@ -211,10 +217,13 @@ class Observation(BaseModel):
         description="Steering prompt of the round: explore or exploit; none under the schedule `none`."
     )
     decision: Decision = Field(
-        description="accepted (the incumbent improved), rejected, or no_commit (the agent committed nothing)."
+        description="accepted (the incumbent improved: `reward` beats it), rejected, or no_commit (the agent "
+        "committed nothing)."
     )
     reward: float | None = Field(
-        description="The round's best acceptance value over its candidates; None if none scored."
+        description="The round's best acceptance value over its fully trained candidates (scored, and not "
+        "stopped early by --prune: a stopped candidate's score is of a partial training and never counts "
+        "here); None if none of them scored."
     )
     commit: str | None = Field(None, pattern=_SHA, description="The round's commit; None for no_commit.")
     branch: str | None = Field(None, description="Branch the round's commit is on; None for no_commit.")
@@ -269,7 +278,7 @@ class Observation(BaseModel):
 
 
 class Incumbent(BaseModel):
-    """The highest-scoring candidate so far."""
+    """The highest-scoring fully trained candidate so far (never one a stopping rule ended early)."""
 
     model_config = _RECORD
 
@@ -314,6 +323,18 @@ class RoundState(BaseModel):
     samples_max: int = Field(ge=1, description="Sample budget of the whole run.")
     attempts_used: int = Field(ge=0, description="Attempts spent before this round.")
     attempts_max: int = Field(ge=1, description="Attempt budget of the whole run.")
+    trained_used: int = Field(
+        0,
+        ge=0,
+        description="Training the run's candidates spent before this round, in the task's budget unit "
+        "(timesteps, or training episodes for a task budgeted in episodes).",
+    )
+    train_max: int | None = Field(
+        None,
+        ge=1,
+        description="Training budget of the whole run (--train-budget), in the same unit: no round opens "
+        "once trained_used reaches it; None when the run has none.",
+    )
     bootstrap_sha: str = Field(pattern=_SHA, description="The bootstrap commit; explore branches start here.")
     incumbent: Incumbent | None = Field(
         None, description="Best candidate so far; None until one is accepted."

@@ -87,6 +87,10 @@ def _task_section(inputs: Inputs, task: str, target: Path, boot: Bootstrap) -> S
             figures.best_so_far(inputs, task, target / f"best-so-far-{slug}.png"),
             "Best score so far against samples",
         ),
+        (
+            figures.best_by_training(inputs, task, target / f"best-by-training-{slug}.png"),
+            "Best score so far against training spent",
+        ),
         (figures.final_best(inputs, task, target / f"final-best-{slug}.png"), "Final best per arm"),
         (
             figures.training_curves(inputs, task, target / f"training-curves-{slug}.png"),

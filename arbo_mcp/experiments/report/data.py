@@ -25,6 +25,7 @@ from arbo_mcp.experiments.validation import incumbent_of, read_validation, unusa
 from arbo_mcp.host.errors import HostKeyError, RunTomlError, UntrustedRecordError
 from arbo_mcp.host.provenance import verified_observations
 from arbo_mcp.host.runconfig import RunConfig, read_run_toml
+from arbo_mcp.host.spending import Spent
 from arbo_mcp.host.validate import ValidationResult
 from arbo_mcp.workspace import CandidateRecord, ChainBrokenError, Observation, RunLayout
 
@@ -75,8 +76,13 @@ class Run:
         return self.observations[-1].attempts_used if self.observations else 0
 
     @property
+    def spent(self) -> Spent:
+        """What the run spent: samples, attempts, training, CPU (host/spending.py)."""
+        return Spent.of(self.observations)
+
+    @property
     def finished(self) -> bool:
-        return self.samples >= self.config.budget or self.attempts >= self.config.max_attempts
+        return self.spent.finished(self.config)
 
     def candidates(self) -> list[CandidateRecord]:
         """Every attempted candidate in sample order (round, then file), failed ones included."""
@@ -98,13 +104,23 @@ class Run:
         return self.validated() if kind == "validated" else self.final_best()
 
     def best_after_rounds(self) -> list[tuple[int, float | None]]:
-        """(samples used, best score so far) after each round: the host's own counts."""
+        """(samples used, best score so far) after each round: the host's own counts; the best of the
+        fully trained candidates (a stopped one's partial score is never what a search returns)."""
         points, best = [], None
         for o in self.observations:
             for c in o.raw.candidates:
-                if c.ok and (best is None or c.score > best):
+                if c.fully_trained and (best is None or c.score > best):
                     best = c.score
             points.append((o.samples_used, best))
+        return points
+
+    def best_after_training(self) -> list[tuple[int, float | None]]:
+        """(training spent, best score so far) after each round: the training its candidates spent so far
+        (the sum of their `trained`, in the task's budget unit) against the best of the fully trained."""
+        spent, points = 0, []
+        for o, (_, best) in zip(self.observations, self.best_after_rounds(), strict=True):
+            spent += sum(c.trained for c in o.raw.candidates)
+            points.append((spent, best))
         return points
 
     def best_at(self, samples: int) -> float:

@@ -1,5 +1,6 @@
-"""The report's figures (matplotlib, headless): best so far against samples, final bests, training curves,
-and rliable's two: interval estimates (IQM and its interval per arm) and performance profiles.
+"""The report's figures (matplotlib, headless): best so far against samples and against training spent,
+final bests, training curves, and rliable's two: interval estimates (IQM and its interval per arm) and
+performance profiles.
 
 Mathtext is off for every figure: arm names come from specs and model names, and a `$` in one must be
 drawn as a `$`, not parsed (matplotlib raises on unbalanced `$...$`).
@@ -22,6 +23,7 @@ import numpy as np
 from arbo_mcp.experiments.reference_points import REFERENCE
 from arbo_mcp.experiments.report.data import LABELS, POINTS, Inputs, task_spec
 from arbo_mcp.experiments.report.stats import Bootstrap, Estimate, profile, profile_band
+from arbo_mcp.host.spending import unit_of
 
 _BASELINE_STYLE = {which: ("black" if which == REFERENCE else "tab:gray", LABELS[which]) for which in POINTS}
 
@@ -84,6 +86,53 @@ def best_so_far(inputs: Inputs, task: str, path: Path) -> Path:
     ax.grid(alpha=0.3)
     _legend(ax)
     return _save(fig, path)
+
+
+@_plain_text
+def best_by_training(inputs: Inputs, task: str, path: Path) -> Path:
+    """Per arm: the mean over seeds of the best score against the training spent (the candidates' summed
+    `trained`), and its min-max band; a run that ended keeps its final best to the arm's longest run."""
+    spec = task_spec(task)
+    fig, ax = plt.subplots(figsize=(8, 4.8), dpi=110)
+    arms = [a for a in inputs.arms if a.on(task)]
+    units = sorted({unit_of(spec.profile(r.config.profile)) for a in arms for r in a.on(task)})
+    for arm, color in zip(arms, _colors(len(arms)), strict=True):
+        runs = [r.best_after_training() for r in arm.on(task)]
+        longest = max((points[-1][0] for points in runs if points), default=0)
+        if longest <= 0:
+            continue
+        xs = np.linspace(0, longest, 201)
+        ys = np.array([[_best_by(points, x) for x in xs] for points in runs], dtype=float)
+        every = ~np.isnan(ys).any(axis=0)
+        if not every.any():
+            continue
+        xs, ys = xs[every], ys[:, every]  # from where every seed has a fully trained candidate
+        ax.fill_between(xs, ys.min(axis=0), ys.max(axis=0), step="post", color=color, alpha=0.18, linewidth=0)
+        ax.step(
+            xs,
+            ys.mean(axis=0),
+            where="post",
+            color=color,
+            linewidth=2,
+            label=f"{arm.name} ({len(runs)} seeds)",
+        )
+    _baseline_lines(ax, inputs, task)
+    ax.set_xlabel(f"training spent ({', '.join(units)}, summed over the run's candidates)")
+    ax.set_ylabel(f"best {spec.metric.key} so far")
+    ax.set_title(f"{task}: best score against training spent, mean over seeds (band: min to max)")
+    ax.grid(alpha=0.3)
+    _legend(ax)
+    return _save(fig, path)
+
+
+def _best_by(points: list[tuple[int, float | None]], spent: float) -> float:
+    """The best score of the rounds whose training was all spent by `spent`; NaN before any."""
+    found = np.nan
+    for used, best in points:
+        if used > spent:
+            break
+        found = np.nan if best is None else best
+    return found
 
 
 @_plain_text

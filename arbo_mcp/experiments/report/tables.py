@@ -13,6 +13,7 @@ from typing import get_args
 
 from arbo_mcp.experiments.reference_points import REFERENCE
 from arbo_mcp.experiments.report.data import LABELS, POINTS, Arm, Inputs, Run, task_spec
+from arbo_mcp.host.spending import unit_of
 from arbo_mcp.workspace import FailureKind
 
 NA = "n/a"
@@ -104,6 +105,64 @@ def final_best_table(inputs: Inputs, task: str) -> Table:
             ]
         )
     return table
+
+
+def cost_table(inputs: Inputs, task: str) -> Table:
+    """What each arm's searches cost in training and CPU, read from the candidates' records."""
+    units = sorted(
+        {unit_of(task_spec(task).profile(r.config.profile)) for a in inputs.arms for r in a.on(task)}
+    )
+    table = Table(
+        "cost",
+        "Training and CPU per arm (summed over each run's candidates)",
+        [
+            "arm",
+            "runs",
+            "trained",
+            "stopped early",
+            "trained per run",
+            "share of full training",
+            "CPU-hours",
+            "CPU-hours per run",
+        ],
+        note=(
+            f"trained: the candidates' `trained` ({', '.join(units)}), summed; share of full training: that "
+            "over what the same candidates would have trained with no stopping rule (each one that trained, "
+            "its whole profile; a repeat trains nothing); CPU-hours: the candidates' processes (learner, "
+            "reward worker, scorer), not the agents' own time."
+        ),
+    )
+    for arm in inputs.arms:
+        runs = arm.on(task)
+        if not runs:
+            continue
+        spent = [r.spent for r in runs]
+        attempted = [(r, c) for r in runs for c in r.candidates()]
+        full = sum(_full_training(r, c) for r, c in attempted)
+        trained = sum(s.trained for s in spent)
+        cpu = sum(s.cpu_hours for s in spent)
+        table.rows.append(
+            [
+                arm.name,
+                str(len(runs)),
+                f"{trained:,}",
+                f"{sum(s.stopped for s in spent)} of {len(attempted)}",
+                f"{trained / len(runs):,.0f}",
+                fmt(trained / full if full else None, 2),
+                fmt(cpu, 2),
+                fmt(cpu / len(runs), 2),
+            ]
+        )
+    return table
+
+
+def _full_training(run: Run, candidate) -> int:
+    """What a candidate would have trained with no stopping rule: its `trained`, or the whole profile's
+    units for one a rule stopped."""
+    if candidate.stopped_at is None:
+        return candidate.trained
+    budget = task_spec(run.task).profile(run.config.profile)
+    return budget.episodes or budget.timesteps
 
 
 def quartiles(run: Run) -> tuple[list[float], list[float]]:
@@ -275,6 +334,7 @@ def task_tables(inputs: Inputs, task: str) -> list[Table]:
     return [
         baselines_table(inputs, task),
         final_best_table(inputs, task),
+        cost_table(inputs, task),
         candidates_table(inputs, task),
         failures_table(inputs, task),
         tokens_table(inputs, task),
