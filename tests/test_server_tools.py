@@ -374,3 +374,49 @@ async def test_read_file_pages_a_long_file_and_says_it_truncated(client, run):
     rest = structured(await client.call_tool("read_file", {"path": "notes.txt", "start_line": 2001}))
     assert (rest["start_line"], rest["end_line"], rest["truncated"]) == (2001, 2500, False)
     assert rest["text"].startswith("line 2001\n")
+
+
+async def test_a_stopped_candidate_is_shown_as_stopped_in_every_tool_that_lists_candidates(client, run):
+    from arbo_mcp.workspace import CandidateRecord, Observation, ObservationLog, Raw
+
+    stopped = CandidateRecord(
+        file="iteration_003/reward1.py", score=0.8, code_sha="e" * 64, seconds=3.0, trained=1024, cpu_seconds=4.0,
+        stopped_at=1024, stop_rule="halving",
+        stop_reason="best 0.8 at 50% of training is below the halving cut 0.95 (the 1 best of 2 go on) by more than the margin 0.1",
+    )  # fmt: skip
+    trained = CandidateRecord(
+        file="iteration_003/reward2.py", score=0.3, code_sha="f" * 64, seconds=6.0, trained=2048
+    )
+    log = ObservationLog(run.layout.observations)
+    log.append(
+        Observation(
+            round=3, mode="exploit", decision="rejected", reward=0.3, commit=run.round1_commit, branch="main",
+            parent=run.round1_commit, samples_used=4, attempts_used=3, raw=Raw(candidates=[stopped, trained]),
+        )
+    )  # fmt: skip
+    log.mirror_to(run.layout.mirror)
+    rows = structured(await client.call_tool("list_candidates", {"round": 3}))["candidates"]
+    assert rows == [
+        {"round": 3, "file": "iteration_003/reward1.py", "score": 0.8, "failure": None, "stopped_at": 1024},
+        {"round": 3, "file": "iteration_003/reward2.py", "score": 0.3, "failure": None, "stopped_at": None},
+    ]
+    asked = structured(
+        await client.call_tool("list_candidates", {"round": 3, "fields": ["file", "trained", "stop_reason"]})
+    )
+    assert asked["candidates"][0] == {
+        "file": stopped.file,
+        "trained": 1024,
+        "stop_reason": stopped.stop_reason,
+    }
+    detail = structured(await client.call_tool("get_candidate", {"file": stopped.file}))
+    assert (detail["stopped_at"], detail["stop_rule"], detail["stop_reason"]) == (
+        1024,
+        "halving",
+        stopped.stop_reason,
+    )
+    assert (detail["trained"], detail["cpu_seconds"]) == (1024, 4.0)
+    third = structured(await client.call_tool("list_rounds", {}))["rounds"][-1]
+    assert (third["stopped"], third["best_score"], third["best_file"]) == (1, 0.3, "iteration_003/reward2.py")
+    summary = structured(await client.call_tool("get_round", {}))["last_round"]
+    assert [c["stopped_at"] for c in summary["candidates"]] == [1024, None]
+    assert summary["best_score"] == 0.3
