@@ -212,3 +212,26 @@ def test_an_arm_accepted_on_the_command_line_runs_unsandboxed_after_its_view_is_
     assert view < next(i for i, line in enumerate(said) if line.startswith("experiment "))  # before it starts
     run = ExperimentLayout(tmp_path / "experiments" / "off").run_root("off/traffic-tiny-s0")
     assert read_run_toml(run / "run.toml").isolation == "none"
+
+
+def test_a_training_budget_plans_the_trainings_it_allows_and_a_stopping_rule_says_at_most(tmp_path):
+    t = tasks.make("reacher").spec.profile("standard").seconds
+    # 600,000 timesteps is two whole Reacher trainings: one round of N_max 2 under none, and under a rule a
+    # round opens while less than that is spent, so at most (600,000 - 1) / 300,000 + 2 trainings.
+    plain = 'name = "tb"\ntask = "reacher"\nseeds = [0]\nprofile = "standard"\nbudget = 8\nn_max = 2\ntrain_budget = 600000\n[arms.a]\n'
+    done = dry_run(tmp_path, plain, "--dry-run")
+    assert done.exit_code == 0, done.output
+    assert f"about {t * (2 + 2) / 3600:.1f} CPU-hours" in done.output  # 2 trainings, 2 reference points
+    pruned = dry_run(tmp_path, plain + 'prune = "median"\n', "--dry-run")
+    assert pruned.exit_code == 0, pruned.output
+    assert f"at most {t * ((600_000 - 1) / 300_000 + 2 + 2) / 3600:.1f} CPU-hours" in pruned.output
+    assert "a stopping rule (--prune) trains some candidates less" in " ".join(pruned.output.split())
+
+
+def test_a_stopping_rule_without_a_training_budget_counts_every_candidate_whole_as_an_upper_bound(tmp_path):
+    t = tasks.make("reacher").spec.profile("standard").seconds
+    done = dry_run(
+        tmp_path, SPEC.replace("[arms.b]", '[arms.b]\nprune = "halving"'), "--dry-run", "--parallel", "2"
+    )
+    assert done.exit_code == 0, done.output
+    assert f"at most {t * (16 + 4 + 4) / 3600:.1f} CPU-hours" in done.output

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from arbo_mcp.experiments.status import read_status
 from arbo_mcp.workspace import RunLayout, read_round
 from tests.conftest import REFERENCE, ROOT, SPARSE, needs_namespaces, processes_with
 from tests.test_host_loop import (
@@ -234,3 +235,20 @@ def test_resume_refuses_another_stopping_rule_and_changes_nothing(searches):
     assert "--prune halving differs from this run's --prune median" in message
     assert "Resume without --prune, or start a new run with --prune halving" in message
     assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file()} == before
+
+
+def test_a_training_budget_ends_the_search_before_the_round_that_would_open_past_it(tmp_path: Path):
+    # 2,048 timesteps a candidate, one candidate a round: round 1 leaves 2,048 < 3,000 spent, so round 2
+    # opens; after it 4,096 >= 3,000, and no third round opens although 3 of the 5 samples are left.
+    done = arbo_run(
+        *SEARCH[:4], "--budget", "5", "--n-max", "1", "--train-budget", "3000",
+        "--agent", f"{GIT_AGENT} 1", "--runs-dir", str(tmp_path), "--run-id", "trained",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    run = tmp_path / "trained"
+    assert [o["samples_used"] for o in observations(run)] == [1, 2]
+    assert "trained 4,096/3,000 timesteps" in done.stdout
+    final = read_round(RunLayout(run))
+    assert (final.state, final.trained_used, final.train_max) == ("done", 4096, 3000)
+    assert read_status("a/reacher-s0", run, "a", "reacher", 0).finished
+    assert_records_agree(run)

@@ -103,6 +103,8 @@ def test_a_computed_default_is_not_reported_missing_when_what_it_is_computed_fro
         ({"agent_env": [5]}, "every item of --agent-env must be a string; got 5."),
         ({"agent": "openai"}, "--agent openai needs --base-url and --model."),
         ({"agent": "command:  "}, "--agent 'command:  ': use one of scripted"),
+        ({"train_budget": 0}, "--train-budget must be at least 1 (training over the whole search); got 0."),
+        ({"prune": "fast"}, "--prune must be one of 'none', 'median', 'halving'; got 'fast'."),
     ],
 )  # fmt: skip
 def test_each_refusal_is_a_sentence_naming_the_flag_and_what_is_allowed(values, sentence):
@@ -110,6 +112,24 @@ def test_each_refusal_is_a_sentence_naming_the_flag_and_what_is_allowed(values, 
         check(RunOptions, {"task": "reacher", "budget": 2, **values})
     assert sentence in str(caught.value)
     assert not [w for w in PYDANTIC_WORDING if w in str(caught.value)]
+
+
+def test_the_stopping_rule_and_the_training_budget_are_frozen_in_run_toml_and_given_to_a_child(tmp_path):
+    root = made_run(tmp_path / "pruned", prune="halving", train_budget=50_000)
+    text = (root / "run.toml").read_text()
+    assert 'prune = "halving"' in text
+    assert "train_budget = 50000" in text
+    frozen = read_run_toml(root / "run.toml")
+    assert (frozen.prune, frozen.train_budget) == ("halving", 50_000)
+    assert argv(RunOptions, {"prune": "median", "train_budget": 7}) == [
+        "--prune",
+        "median",
+        "--train-budget",
+        "7",
+    ]
+    plain = read_run_toml(made_run(tmp_path / "plain") / "run.toml")
+    assert (plain.prune, plain.train_budget) == ("none", None)
+    assert "train_budget" not in (tmp_path / "plain" / "run.toml").read_text()  # TOML has no null
 
 
 @pytest.mark.parametrize("run_id", ["r\n", "r\n\n", "-r", "a/b", "x" * 101])
