@@ -235,3 +235,21 @@ def test_a_stopping_rule_without_a_training_budget_counts_every_candidate_whole_
     )
     assert done.exit_code == 0, done.output
     assert f"at most {t * (16 + 4 + 4) / 3600:.1f} CPU-hours" in done.output
+
+
+def test_the_shipped_pruning_experiment_plans_its_arms_on_both_tasks_and_starts_nothing(tmp_path):
+    spec = parse_spec(tomllib.loads((ROOT / "docs" / "experiments" / "prune.toml").read_text()))
+    assert {arm: options["prune"] for arm, options in spec.arms.items()} == {
+        "none": "none",
+        "median": "median",
+        "halving": "halving",
+    }
+    assert (spec.tasks, spec.seeds) == (("traffic-cologne1", "pusher"), (0, 1, 2))
+    assert {(r.run.profile, r.run.budget, r.run.n_max, r.run.agent) for r in spec.runs()} == {
+        ("standard", 8, 2, "scripted")
+    }
+    done = dry_run(tmp_path, (ROOT / "docs" / "experiments" / "prune.toml").read_text(), "--dry-run")
+    assert done.exit_code == 0, done.output
+    assert "18 runs of 3 arms x 2 tasks x 3 seeds" in done.output
+    assert "at most" in done.output
+    assert not (tmp_path / "experiments").exists()
