@@ -82,8 +82,8 @@ async def test_the_summary_of_a_scored_round_names_each_candidate_its_score_and_
     last = (await get_round(run))["last_round"]
     assert (last["round"], last["decision"], last["best_score"]) == (1, "accepted", 0.5)
     assert last["candidates"] == [
-        {"file": "iteration_001/reward1.py", "score": 0.5, "failure": None},
-        {"file": "iteration_001/reward2.py", "score": None, "failure": "exception"},
+        {"file": "iteration_001/reward1.py", "score": 0.5, "failure": None, "stopped_at": None},
+        {"file": "iteration_001/reward2.py", "score": None, "failure": "exception", "stopped_at": None},
     ]
 
 
