@@ -82,3 +82,7 @@ def test_experiment_status_shows_training_and_cpu_hours_per_run_and_per_arm(expe
     assert shown.exit_code == 0, shown.output
     assert "spent per arm: none on reacher 16,384 trained, 8.00 CPU-h; median on reacher" in shown.output
     assert "(3 stopped), 6.25 CPU-h" in shown.output
+    header = next(line for line in shown.output.splitlines() if "arm" in line and "seed" in line)
+    assert "trained" in header
+    assert "CPU-h" in header
+    assert "5,632 (2 stopped)" in shown.output  # median seed 1: 2 x 2,048 + 512 + 1,024

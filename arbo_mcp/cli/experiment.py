@@ -220,7 +220,7 @@ def status(directory: Path, as_json: bool) -> None:
     driving = "being run" if runner_alive else "no runner alive"
     out = Console() if sys.stdout.isatty() else Console(width=160)
     title = f"experiment {spec.name}: {done}/{len(rows)} runs finished{validated_count(rows)} ({driving})"
-    out.print(status_table(rows, title))
+    out.print(status_table(rows, title, costs=True))
     out.print(arms_line(rows), highlight=False)
     out.print("baselines: " + "; ".join(f"{b['key']}: {_shown(b)}" for b in baselines))
 

@@ -116,14 +116,15 @@ def _count(status: RunStatus, observations: list[Observation]) -> None:
 _STYLE = {RUNNING: "bold cyan", FINISHED: "green", FAILED: "bold red", WAITING: "yellow", STOPPED: "yellow"}
 
 
-def status_table(rows: list[RunStatus], title: str | None = None) -> Table:
-    """arm, task, seed, state, round, samples, attempts, training spent, CPU-hours, best so far and the
-    validation: one line per run."""
+def status_table(rows: list[RunStatus], title: str | None = None, costs: bool = False) -> Table:
+    """arm, task, seed, state, round, samples, attempts, (with `costs`) training spent and CPU-hours, best
+    so far and the validation: one line per run. The runner's live table leaves the costs to its line
+    per arm (`arms_line`), so that its notes keep their width."""
     many_tasks = len({r.task for r in rows}) > 1
     validated = any(r.validation is not None for r in rows)
     table = Table(title=title, title_justify="left")
     names = ("arm", *(["task"] if many_tasks else []), "seed", "state", "round", "samples", "attempts")
-    for name in (*names, "trained", "CPU-h"):
+    for name in (*names, *(("trained", "CPU-h") if costs else ())):
         right = name in ("seed", "samples", "attempts", "trained", "CPU-h")
         table.add_column(name, justify="right" if right else "left")
     table.add_column("best so far", justify="right")
@@ -139,8 +140,7 @@ def status_table(rows: list[RunStatus], title: str | None = None) -> Table:
             "-" if r.round is None else f"{r.round} ({r.mode})",
             "-" if r.budget is None else f"{r.samples}/{r.budget}",
             "-" if r.max_attempts is None else f"{r.attempts}/{r.max_attempts}",
-            _trained_cell(r),
-            f"{r.cpu_hours:.2f}",
+            *((_trained_cell(r), f"{r.cpu_hours:.2f}") if costs else ()),
             "-" if r.best is None else f"{r.best:.4f}",
             *([_validation_cell(r.validation)] if validated else []),
             _note(r),
