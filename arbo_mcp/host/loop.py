@@ -387,7 +387,7 @@ class Host:
             samples_max=self.config.budget,
             attempts_used=self.attempts_used,
             attempts_max=self.config.max_attempts,
-            trained_used=self.spent.trained,
+            trained_used=self.spent.trained if self.variant.results_shown else None,
             train_max=self.config.train_budget,
             bootstrap_sha=self.bootstrap_sha,
             incumbent=self._shown_incumbent,

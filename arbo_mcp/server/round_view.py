@@ -71,9 +71,10 @@ class RoundView(RoundWithoutResults):
     progress: list[CandidateProgress] = Field(
         description="While evaluating: timesteps trained so far per candidate, every few seconds."
     )
-    trained_used: int = Field(
+    trained_used: int | None = Field(
         description="Training spent before this round by the run's candidates, in the task's budget unit "
-        "(timesteps, or training episodes for a task budgeted in episodes)."
+        "(timesteps, or training episodes for a task budgeted in episodes); None from a host that did not "
+        "record it."
     )
     train_max: int | None = Field(
         description="Training budget of the whole run in that unit; no round opens once it is spent. None "
@@ -149,7 +150,8 @@ def round_view(state: RoundState, variant: Variant, history: HistoryIndex) -> Ro
     fields = state.model_dump(exclude=withheld)
     fields |= {"finished": finished, "samples_left": samples_left, "rounds_left": rounds_left}
     if issubclass(model, RoundView):
-        left = None if state.train_max is None else max(0, state.train_max - state.trained_used)
+        known = state.train_max is not None and state.trained_used is not None
+        left = max(0, state.train_max - state.trained_used) if known else None
         fields["train_left"] = left
     if model is RoundViewWithLine:
         line = state.last_round

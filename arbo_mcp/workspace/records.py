@@ -323,11 +323,12 @@ class RoundState(BaseModel):
     samples_max: int = Field(ge=1, description="Sample budget of the whole run.")
     attempts_used: int = Field(ge=0, description="Attempts spent before this round.")
     attempts_max: int = Field(ge=1, description="Attempt budget of the whole run.")
-    trained_used: int = Field(
-        0,
+    trained_used: int | None = Field(
+        None,
         ge=0,
         description="Training the run's candidates spent before this round, in the task's budget unit "
-        "(timesteps, or training episodes for a task budgeted in episodes).",
+        "(timesteps, or training episodes for a task budgeted in episodes); None where the agent is shown "
+        "no results (history none: what a candidate trained says whether it failed or was stopped).",
     )
     train_max: int | None = Field(
         None,
