@@ -39,12 +39,14 @@ def points_of(task_id: str) -> int:
 
 
 def cases() -> list:
+    """Both rules where the quick profile has a point to decide at; elsewhere halving only, in the e2e
+    run (a whole quick training that decides nothing: it shows the gate is harmless there)."""
     found = []
     for task_id in tasks.registered():
-        rules = ("median", "halving") if points_of(task_id) > 1 else ("halving",)
-        found += [
-            pytest.param(task_id, rule, marks=family_mark(task_id), id=f"{task_id}-{rule}") for rule in rules
-        ]
+        decides = points_of(task_id) > 1
+        marks = [family_mark(task_id)] + ([] if decides else [pytest.mark.e2e])
+        rules = ("median", "halving") if decides else ("halving",)
+        found += [pytest.param(task_id, rule, marks=marks, id=f"{task_id}-{rule}") for rule in rules]
     return found
 
 
