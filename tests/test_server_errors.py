@@ -58,8 +58,9 @@ SCHEMA_REFUSALS = [
         "list_candidates",
         {"fields": ["file", "failure_kind"]},
         "Every item of list_candidates's argument 'fields' must be one of 'round', 'file', 'score', "
-        "'failure', 'failure_message', 'duplicate', 'code_sha', 'seconds', 'timesteps', 'mode', "
-        "'decision', 'branch', 'commit', 'metrics', 'curves'; got 'failure_kind'.",
+        "'failure', 'failure_message', 'duplicate', 'code_sha', 'seconds', 'timesteps', 'trained', "
+        "'cpu_seconds', 'stopped_at', 'stop_rule', 'stop_reason', 'mode', 'decision', 'branch', "
+        "'commit', 'metrics', 'curves'; got 'failure_kind'.",
         id="not-an-enum-value-in-a-list",
     ),
     pytest.param(

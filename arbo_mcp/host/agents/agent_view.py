@@ -190,12 +190,17 @@ def host_code_paths() -> list[Path]:
     if (project / ".tools").is_dir():
         found.append(project / ".tools")
     # Python puts the script's folder (or the cwd, for -m and -c) first: where the user happened to
-    # run `arbo` from is no code of the host's. Neither is a folder that holds the project (its runs/).
+    # run `arbo` from is no code of the host's. Neither is a folder that holds the project (its runs/)
+    # nor one inside it (its tests/, which pytest puts on the path): the project's code is its
+    # packages, found above, and the virtual environment, bound whole by sys.prefix.
     entries = sys.path if sys.flags.safe_path else sys.path[1:]
     found += [
         Path(e)
         for e in entries
-        if os.path.isabs(e) and os.path.isdir(e) and not _within(project, _real(Path(e)))
+        if os.path.isabs(e)
+        and os.path.isdir(e)
+        and not _within(project, _real(Path(e)))
+        and not _within(_real(Path(e)), project)
     ]
     return _distinct(found)
 
