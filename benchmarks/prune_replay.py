@@ -233,10 +233,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--kappa", type=float, default=defaults.kappa)
     parser.add_argument("--min-history", type=int, default=defaults.min_history)
     parser.add_argument("--min-fraction", type=float, default=defaults.min_fraction)
+    parser.add_argument("--max-fraction", type=float, default=defaults.max_fraction)
     parser.add_argument("--verbose", action="store_true", help="each stop with its reason")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    rules = StopRules(kappa=args.kappa, min_history=args.min_history, min_fraction=args.min_fraction)
+    rules = StopRules(
+        kappa=args.kappa,
+        min_history=args.min_history,
+        min_fraction=args.min_fraction,
+        max_fraction=args.max_fraction,
+    )
     runs = [read_run(root) for root in args.runs]
     replays = [replay(run, rule, rules) for rule in args.rule or STOP_RULES for run in runs]
     if args.json:
@@ -244,7 +250,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     print(
         f"stopping rules replayed on {len(runs)} recorded runs (kappa {rules.kappa:g}, min_history "
-        f"{rules.min_history}, min_fraction {rules.min_fraction:g}, rungs {rules.rungs}, eta {rules.eta})"
+        f"{rules.min_history}, min_fraction {rules.min_fraction:g}, max_fraction {rules.max_fraction:g}, rungs {rules.rungs}, eta {rules.eta})"
     )
     print(report(replays, args.verbose))
 

@@ -23,9 +23,13 @@ with a chance of about Phi(-2 / sqrt 2) = 8%. With fewer than `min_history` (3) 
 no margin and nothing stops. A population whose curves all improve alike has a small s(k): a clear gap
 stops. One whose rankings crossed has a large s(k): it is left alone.
 
-median   At point k, a candidate stops when f(k) >= min_fraction (0.25), |H| >= min_history (3), and
-         B(k) < median over i in H of B_i(k) - m(k). A tie with the median never stops (all zeros early
-         on a sparse task: nothing is stopped there), whatever the margin.
+median   At point k, a candidate stops when min_fraction (0.25) <= f(k) <= max_fraction (0.5),
+         |H| >= min_history (3), and B(k) < median over i in H of B_i(k) - m(k). A tie with the median
+         never stops (all zeros early on a sparse task: nothing is stopped there), whatever the margin.
+         Nothing stops past half of training: the catch-up spread of the fully trained candidates
+         shrinks as their curves flatten, while one training episode's score still moves, so a late
+         cut is the one most likely to lose a late bloomer (on a recorded cologne1 search it stopped the
+         incumbent at 62%), and it saves the least.
 halving  Successive halving inside a round, eta = 2. Rungs are the first points at or past each of the
          fractions `rungs` (1/4 and 1/2), the last point excluded and repeats merged: a profile with two
          checkpoints has one rung, at its first. At a rung the round's n candidates still training are
@@ -53,6 +57,8 @@ class StopRules:
     """Fully trained candidates of earlier rounds needed before anything stops."""
     min_fraction: float = 0.25
     """median: nothing stops at a point before this share of the budget."""
+    max_fraction: float = 0.5
+    """median: nothing stops at a point past this share of the budget (as halving's last rung)."""
     eta: int = 2
     """halving: one in eta goes on at each rung (rounded up)."""
     rungs: tuple[float, ...] = (0.25, 0.5)
@@ -105,7 +111,7 @@ def median_verdict(
 ) -> Verdict:
     """The median rule at the curve's last point k = len(curve) - 1 of `points`."""
     k = len(curve) - 1
-    if k >= points - 1 or fraction(k, points) < rules.min_fraction:
+    if k >= points - 1 or not rules.min_fraction <= fraction(k, points) <= rules.max_fraction:
         return Verdict.go_on()
     m = margin(history, k, rules)
     reached = [best_so_far(c)[k] for c in history if len(c) > k]

@@ -22,8 +22,10 @@ STEADY = [[0.1, 0.2, 0.3, 0.4], [0.3, 0.4, 0.5, 0.6], [0.5, 0.6, 0.7, 0.8]]
 CROSSED = [[0.6, 0.6, 0.6, 0.6], [0.1, 0.3, 0.6, 0.9], [0.3, 0.3, 0.7, 0.7]]
 
 
-def test_defaults_are_kappa_two_history_three_a_quarter_eta_two_and_rungs_at_a_quarter_and_a_half():
-    assert StopRules() == StopRules(kappa=2.0, min_history=3, min_fraction=0.25, eta=2, rungs=(0.25, 0.5))
+def test_defaults_are_kappa_two_history_three_a_quarter_to_a_half_eta_two_and_rungs_at_a_quarter_and_a_half():
+    assert StopRules() == StopRules(
+        kappa=2.0, min_history=3, min_fraction=0.25, max_fraction=0.5, eta=2, rungs=(0.25, 0.5)
+    )
 
 
 def test_best_so_far_is_the_running_maximum():
@@ -82,6 +84,18 @@ def test_median_keeps_a_candidate_within_the_margin_below_the_median():
 def test_median_stops_nothing_before_the_minimum_share_of_the_budget():
     assert not median_verdict([0.0], points=8, history=STEADY).stop  # 1/8 of the budget
     assert median_verdict([0.0, 0.0], points=8, history=STEADY).stop  # 2/8
+
+
+def test_median_stops_nothing_past_half_of_the_budget():
+    # Four points of eight: 4/8 may stop, 5/8 may not, however far below the median.
+    history = [
+        [0.1 * (k + 1) for k in range(8)],
+        [0.1 * k + 0.2 for k in range(8)],
+        [0.1 * k + 0.3 for k in range(8)],
+    ]
+    assert median_verdict([0.0] * 4, points=8, history=history).stop
+    assert not median_verdict([0.0] * 5, points=8, history=history).stop
+    assert median_verdict([0.0] * 5, points=8, history=history, rules=StopRules(max_fraction=1.0)).stop
 
 
 def test_median_stops_nothing_with_fewer_fully_trained_candidates_than_the_minimum():
