@@ -23,8 +23,8 @@
 
 from __future__ import annotations
 
-from arbo_mcp.host.errors import UntrustedRecordError
-from arbo_mcp.host.journal import Journal, ObservationPrepared
+from arbo_mcp.host import provenance
+from arbo_mcp.host.journal import Journal
 from arbo_mcp.workspace import HostEvent, ObservationLog, RunLayout
 from arbo_mcp.workspace.errors import UntrustedFileError
 from arbo_mcp.workspace.untrusted import read_file
@@ -41,28 +41,9 @@ LOG_RESTORED = _restored("log_restored", "observation log")
 
 def check_log_against_journal(log: ObservationLog, journal: Journal) -> None:
     """Every line of `log` must be the one the host announced in its signed `journal` before appending
-    it; raises `UntrustedRecordError` naming the first that is not, or the lines that went missing."""
-    announced = {e.round: e.head for e in journal.all(ObservationPrepared)}
-    hashes = log.line_hashes()
-    for number, digest in enumerate(hashes, start=1):
-        if announced.get(number) == digest:
-            continue
-        what = (
-            "is not the line the host wrote there (its SHA-256 differs from the one the signed journal recorded)"
-            if number in announced
-            else "was not written by this run's host (the signed journal announced no such line)"
-        )
-        good = f"lines 1-{number - 1} verify" if number > 1 else "no line verifies"
-        raise UntrustedRecordError(
-            f"{log.path} line {number} {what}. Nothing was changed and {good}: restore the file from a "
-            f"backup, or remove line {number} and every later one, and resume again."
-        )
-    expected = max(announced, default=0)
-    if len(hashes) < expected - 1:  # the last announced line may be missing: a crash before its append
-        raise UntrustedRecordError(
-            f"{log.path} holds {len(hashes)} lines but the signed journal recorded {expected}: lines "
-            "were removed; restore the file from a backup and resume again."
-        )
+    it (the rule of `provenance`, which `arbo report` applies too), and the log's chain must hold;
+    raises `UntrustedRecordError` naming the first line that is not, or the lines that went missing."""
+    provenance.check_log_against_journal(log.path, log.line_hashes(), journal)
     log.verify()
 
 

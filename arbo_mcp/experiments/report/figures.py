@@ -223,14 +223,7 @@ def interval_estimates(
             high = estimate.point if estimate.high is None else estimate.high
             ax.barh(y, max(high - low, 1e-9), left=low, height=0.6, color=colors[name], alpha=0.75)
             ax.vlines(estimate.point, y - 0.3, y + 0.3, color="black", linewidth=2)
-        for n, (value, label) in enumerate(lines):
-            ax.axvline(
-                value,
-                color="black" if n == 0 else "tab:gray",
-                linestyle="--",
-                linewidth=1,
-                label=f"{label} ({value:.3f})",
-            )
+        _reference_lines(ax, lines)
         ax.set_yticks(range(len(arms)), arms if ax is axes[0][0] else [""] * len(arms))
         ax.invert_yaxis()
         ax.set_xlabel(xlabel)
@@ -261,14 +254,7 @@ def performance_profile(
         )
         band = profile_band(strata, taus, f"profile|{path.stem}|{name}", boot)
         ax.fill_between(taus, band[0], band[1], step="post", color=color, alpha=0.15, linewidth=0)
-    for n, (value, label) in enumerate(lines):
-        ax.axvline(
-            value,
-            color="black" if n == 0 else "tab:gray",
-            linestyle="--",
-            linewidth=1,
-            label=f"{label} ({value:.3f})",
-        )
+    _reference_lines(ax, lines)
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("share of runs scoring above")
@@ -288,3 +274,10 @@ def _save(fig, path: Path) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _reference_lines(ax, lines: Lines) -> None:
+    """A dashed vertical line per (value, label), the first black (the reference reward), the others gray."""
+    for n, (value, label) in enumerate(lines):
+        color = "black" if n == 0 else "tab:gray"
+        ax.axvline(value, color=color, linestyle="--", linewidth=1, label=f"{label} ({value:.3f})")
