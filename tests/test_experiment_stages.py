@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import subprocess
 import sys
 import tempfile
@@ -75,6 +76,18 @@ def test_a_traffic_experiment_measures_its_fixed_time_point_and_validates_its_in
     done = arbo("experiment", "run", str(spec), "--experiments-dir", str(experiments), "--parallel", "1")
     assert done.returncode == 0, done.stderr[-3000:]
     assert "all 1 runs finished and validated" in done.stderr
+    # Off a terminal the live table never draws: a timestamped line says each change instead, once.
+    progress = re.findall(r"^\d\d:\d\d:\d\d (experiment stages: .*)$", done.stderr, re.M)
+    assert any(
+        line.startswith("experiment stages: 0/1 runs finished, 0/1 validated, 1 running") for line in progress
+    ), done.stderr[-3000:]
+    assert any(
+        line.startswith("experiment stages: 1/1 runs finished, 1/1 validated, 0 running") for line in progress
+    )
+    assert len(progress) == len(set(progress))
+    assert re.search(
+        r"^\d\d:\d\d:\d\d baselines: .*fixed_time traffic-tiny-s0 \(quick\): finished", done.stderr, re.M
+    )
 
     # The fixed-time point: kept signed like the others, its score the best of the training episodes'.
     point = Baseline(TASK, "quick", "fixed_time", 0)

@@ -206,6 +206,7 @@ class ExperimentRunner:
 
     def _drive(self, queue: list[_Queued]) -> Outcome:
         outcome = Outcome()
+        shown: tuple[str, ...] = ()
         with Live(console=self.console, auto_refresh=False, transient=True) as live:
             try:
                 while queue or self._running:
@@ -213,6 +214,7 @@ class ExperimentRunner:
                     self._reap(outcome)
                     queue, self._later = self._later + queue, []
                     live.update(self._display(), refresh=True)
+                    shown = self._log_progress(shown)
                     if queue or self._running:
                         time.sleep(POLL_S)
             except (KeyboardInterrupt, _Stop):
@@ -339,7 +341,7 @@ class ExperimentRunner:
     def _status(self, run: PlannedRun) -> RunStatus:
         return read_status(run.key, self.layout.run_root(run.key), run.arm, run.task, run.seed)
 
-    def _display(self) -> Group:
+    def _rows(self) -> list[RunStatus]:
         rows = []
         for run in self.spec.runs():
             status = self._status(run)
@@ -348,17 +350,37 @@ class ExperimentRunner:
                 status.state, status.note = state, note or status.note
             status.validation = self._validations.get(run.key)
             rows.append(status)
-        title = (
+        return rows
+
+    def _title(self, rows: list[RunStatus]) -> str:
+        return (
             f"experiment {self.spec.name}: {sum(r.state == FINISHED for r in rows)}/{len(rows)} runs finished"
             f"{validated_count(rows)}, "
             f"{sum(r.state == RUNNING for r in rows)} running "
             f"(parallel {self.parallel}, {self.launcher.where(self.capacity)})"
         )
-        parts = [status_table(rows, title), Text(arms_line(rows))]
+
+    def _baselines_line(self) -> str:
         pending = [f"{b.key}: {state}" for b, state in self._baselines.values()]
-        if pending:
-            parts.append(Text("baselines: " + "; ".join(pending)))
+        return "baselines: " + "; ".join(pending) if pending else ""
+
+    def _display(self) -> Group:
+        rows = self._rows()
+        parts = [status_table(rows, self._title(rows)), Text(arms_line(rows))]
+        if baselines := self._baselines_line():
+            parts.append(Text(baselines))
         return Group(*parts)
+
+    def _log_progress(self, shown: tuple[str, ...]) -> tuple[str, ...]:
+        """Off a terminal (output to a file, CI) the live table never shows: instead, a timestamped line
+        whenever the title or the baselines' line changes, that line alone. Returns what is shown now."""
+        if self.console.is_terminal:
+            return shown
+        now = (self._title(self._rows()), self._baselines_line())
+        for before, line in zip(shown or ("", ""), now, strict=True):
+            if line and line != before:
+                self.console.print(f"{time.strftime('%H:%M:%S')} {line}", markup=False, highlight=False)
+        return now
 
 
 def _raise_stop(signum, frame) -> None:
