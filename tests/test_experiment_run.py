@@ -230,6 +230,7 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
     html = (layout.report / "report.html").read_text()
     pngs = sorted(layout.report.glob("*.png"))
     assert [p.name for p in pngs] == [
+        "best-by-training-reacher.png",
         "best-so-far-reacher.png",
         "final-best-reacher.png",
         "interval-estimates-reacher.png",
@@ -237,7 +238,7 @@ def test_an_experiment_killed_half_way_resumes_to_the_end_and_its_report_matches
         "training-curves-reacher.png",
     ]
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for p in pngs)
-    assert html.count("data:image/png;base64,") == 5
+    assert html.count("data:image/png;base64,") == 6
     assert 'src="best-so-far' not in html
 
     # The per-arm table: one row per arm, by its name, the mean over seeds of the final best to 3 decimals,
