@@ -130,6 +130,13 @@ def test_three_seeds_are_never_called_separated(tmp_path):
     assert f"the smallest attainable p-value is {2 / math.comb(6, 3):.2f}" in verdict
 
 
+def test_one_seed_per_arm_is_said_in_the_singular_and_never_separated(tmp_path):
+    layout = experiment(tmp_path / "exp", {"full": {"reacher": FULL[:1]}, "narrow": {"reacher": NARROW[:1]}})
+    write_report([layout.root], measure_baselines=False)
+    verdict = rows(layout, "pairwise")["full vs narrow"][3]
+    assert verdict.startswith("full and narrow are not separated at 95% with 1 seed (P = 1.00): "), verdict
+
+
 def test_every_number_of_report_md_is_in_tables_json(three_arms):
     report = (three_arms.report / "report.md").read_text()
     kept = json.dumps(json.loads((three_arms.report / "tables.json").read_text()))

@@ -136,7 +136,7 @@ def verdict(a: str, b: str, estimate: Estimate, sizes: list[tuple[int, int]], bo
     if possible and high is not None and high < 0.5:
         return f"{b} beats {a} (P = {1 - p:.2f} [{1 - high:.2f}, {1 - low:.2f}])"
     n_a, n_b = min(n for n, _ in sizes), min(m for _, m in sizes)
-    n = f"{n_a} seeds" if n_a == n_b else f"{n_a} and {n_b} seeds"
+    n = ("1 seed" if n_a == 1 else f"{n_a} seeds") if n_a == n_b else f"{n_a} and {n_b} seeds"
     shown = f"P = {p:.2f}" + ("" if low is None else f" [{low:.2f}, {high:.2f}]")
     head = f"{a} and {b} are not separated at {boot.confidence:.0%} with {n} ({shown})"
     joint = ":"
