@@ -150,8 +150,14 @@ def test_an_experiment_on_the_cluster_keeps_its_hosts_here_trains_on_its_nodes_a
         assert strip_executor(comparable(lines(root))) == strip_executor(
             comparable(lines(run_roots(local)[arm]))
         ), arm
-    assert strip_executor(comparable(list(baselines(layout).values()))) == strip_executor(
-        comparable(list(baselines(local).values()))
+
+    # Each experiment signs its reference points with its own key: the same results, other MACs.
+    def unsigned(results: list[dict]) -> list[dict]:
+        return [{k: v for k, v in r.items() if k != "mac"} for r in results]
+
+    assert all(r["mac"] for r in baselines(layout).values())
+    assert strip_executor(unsigned(comparable(list(baselines(layout).values())))) == strip_executor(
+        unsigned(comparable(list(baselines(local).values())))
     )
 
     # The executor is frozen nowhere: a resumed experiment may train on another cluster, or here.
