@@ -23,16 +23,6 @@ from pathlib import Path
 RAY = str(Path(sys.executable).with_name("ray"))
 PORT = 6379
 ADDRESS = f"127.0.0.1:{PORT}"
-GCS_UNANSWERED = "Failed to get cluster ID from GCS server"
-"""What `ray start` logs every 30 s while its GCS server does not answer."""
-GCS_UNANSWERED_TIMES = 3
-"""That many times (about 90 s) and the head is started again; a slow head may print it once or twice
-while it starts, and a restart costs only another start."""
-HEAD_ATTEMPTS = 3
-
-
-class GcsUnanswered(RuntimeError):
-    """A node's `ray start` keeps failing to reach its GCS server."""
 
 
 def available() -> str | None:
@@ -119,12 +109,20 @@ class LoopbackCluster:
         self.nodes: list[Node] = []
         self.head: Node | None = None
         self.holder = subprocess.Popen(["unshare", "--net", "--", "sleep", "infinity"])
+        # The links' targets (`net:[inode]`), not their resolved paths: those hold the pids and always
+        # differ, so `lo` was set up in whichever namespace the holder was in yet, sometimes ours, and
+        # the cluster's stayed down (its GCS listening, nothing able to reach it).
         self._wait(
-            lambda: Path(f"/proc/{self.holder.pid}/ns/net").resolve() != Path("/proc/self/ns/net").resolve(),
+            lambda: os.readlink(f"/proc/{self.holder.pid}/ns/net") != os.readlink("/proc/self/ns/net"),
             10,
             "the network namespace",
         )
         subprocess.run(self.enter("ip", "link", "set", "lo", "up"), check=True)
+        shown = subprocess.run(
+            self.enter("ip", "link", "show", "lo"), check=True, capture_output=True, text=True
+        )
+        if ",UP" not in shown.stdout:
+            raise RuntimeError(f"the cluster's loopback is not up: {shown.stdout.strip()}")
 
     def enter(self, *command: str) -> list[str]:
         """`command` run inside the cluster's network namespace."""
@@ -146,25 +144,13 @@ class LoopbackCluster:
         return env
 
     def start(self, cpus: int = 1) -> Node:
-        """The head node. A head whose own `ray start` cannot reach its running GCS server (seen now and
-        then on an idle machine: the log repeats GCS_UNANSWERED every 30 s, for ever) is stopped and
-        started again, up to HEAD_ATTEMPTS times in all."""
-        for attempt in range(1, HEAD_ATTEMPTS + 1):
-            try:
-                args = ["--head", f"--port={PORT}", "--include-dashboard=false"]
-                self.head = self._node(args, cpus, "head", gcs_check=True)
-                return self.head
-            except GcsUnanswered as exc:
-                self.stop(self.nodes[-1])
-                if attempt == HEAD_ATTEMPTS:
-                    raise TimeoutError(str(exc)) from None
-                print(f"ray start (head) attempt {attempt}: {exc.args[0].splitlines()[0]}; starting it again")
-        raise AssertionError("unreachable")
+        self.head = self._node(["--head", f"--port={PORT}", "--include-dashboard=false"], cpus, "head")
+        return self.head
 
     def add_node(self, cpus: int = 1) -> Node:
         return self._node([f"--address={ADDRESS}"], cpus, f"node{len(self.nodes)}")
 
-    def _node(self, args: list[str], cpus: int, name: str, gcs_check: bool = False) -> Node:
+    def _node(self, args: list[str], cpus: int, name: str) -> Node:
         (self.base / "home").mkdir(exist_ok=True)
         log = self.base / f"{name}.{len(self.nodes)}.log"
         with log.open("wb") as out:
@@ -185,16 +171,9 @@ class LoopbackCluster:
             )
         node = Node(proc, log, cpus)
         self.nodes.append(node)
-
-        def ready() -> bool:
-            text = log.read_text(errors="replace")
-            if gcs_check and text.count(GCS_UNANSWERED) >= GCS_UNANSWERED_TIMES:
-                raise GcsUnanswered(f"ray start ({name}): its GCS never answered:\n{text[-1500:]}")
-            return "Ray runtime started" in text or proc.poll() is not None
-
         try:
             self._wait(
-                ready,
+                lambda: "Ray runtime started" in log.read_text(errors="replace") or proc.poll() is not None,
                 300,  # 10-16 s here on a quiet machine; minutes under a load of 16 on 2 cores
                 f"ray start ({name})",
             )
