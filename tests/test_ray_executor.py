@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
@@ -313,19 +312,8 @@ def test_ctrl_c_cancels_the_remote_candidates_and_leaves_no_process_or_scratch_d
     plan = {1: {"reward1.py": VARIANT, "reward2.py": REFERENCE}}
     proc = start_search(cluster, tmp_path, "cancel", plan, "--budget", "2", "--n-max", "2")
     wait_for(lambda: training_worker(cluster), 300, "a candidate training")
-    # Held where they are, the learners cannot finish before the Ctrl-C lands (on an idle machine a
-    # quick-profile candidate ended first, and the search with status 0); the cancel SIGKILLs them.
-    frozen = ours(cluster, "oracle.learner")
-    for pid in frozen:
-        with contextlib.suppress(ProcessLookupError):
-            os.kill(pid, signal.SIGSTOP)
     proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=180)
-    finally:
-        for pid in frozen:  # a learner the cancel missed must not stay stopped: thawed, it shows below
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(pid, signal.SIGCONT)
+    proc.wait(timeout=180)
     assert proc.returncode != 0
     for marker in ("oracle.learner", "oracle.scorer", "reward_worker", "ray::train", "ray_driver"):
         assert ours(cluster, marker) == [], marker
