@@ -310,7 +310,11 @@ def test_a_worker_killed_mid_training_is_retried_on_another_node_then_named_kill
 
 def test_ctrl_c_cancels_the_remote_candidates_and_leaves_no_process_or_scratch_dir(cluster, tmp_path):
     plan = {1: {"reward1.py": VARIANT, "reward2.py": REFERENCE}}
-    proc = start_search(cluster, tmp_path, "cancel", plan, "--budget", "2", "--n-max", "2")
+    # The standard profile (12 checkpoints over about 6 CPU-minutes): after the first checkpoint there
+    # are minutes of training left for the Ctrl-C to land in; at the quick profile an idle machine
+    # finished both candidates first and the search ended with status 0.
+    options = ("--budget", "2", "--n-max", "2", "--profile", "standard")
+    proc = start_search(cluster, tmp_path, "cancel", plan, *options)
     wait_for(lambda: training_worker(cluster), 300, "a candidate training")
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=180)
