@@ -138,6 +138,10 @@ def training_worker(cluster, exclude: set[int] = frozenset()) -> tuple[int, ray_
     return None
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def start_search(cluster, tmp_path: Path, run_id: str, plan, *options: str) -> subprocess.Popen:
     agent, agent_env = write_plan(tmp_path, plan)
     with (tmp_path / f"{run_id}.out").open("w") as out:
@@ -158,6 +162,7 @@ def start_search(cluster, tmp_path: Path, run_id: str, plan, *options: str) -> s
             stderr=subprocess.STDOUT,
             env=cluster.env(RAY_ADDRESS=ray_cluster.ADDRESS, **agent_env),
             cwd=ROOT,
+            preexec_fn=_default_sigint,  # an earlier test may leave SIGINT ignored, and children inherit it
         )
 
 
