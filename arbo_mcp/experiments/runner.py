@@ -213,8 +213,10 @@ class ExperimentRunner:
                     queue = self._start_what_fits(queue)
                     self._reap(outcome)
                     queue, self._later = self._later + queue, []
-                    live.update(self._display(), refresh=True)
-                    shown = self._log_progress(shown)
+                    if self.console.is_terminal:
+                        live.update(self._display(), refresh=True)
+                    else:  # the live table draws nothing there: read the runs' statuses once, for the log
+                        shown = self._log_progress(shown)
                     if queue or self._running:
                         time.sleep(POLL_S)
             except (KeyboardInterrupt, _Stop):
@@ -374,8 +376,6 @@ class ExperimentRunner:
     def _log_progress(self, shown: tuple[str, ...]) -> tuple[str, ...]:
         """Off a terminal (output to a file, CI) the live table never shows: instead, a timestamped line
         whenever the title or the baselines' line changes, that line alone. Returns what is shown now."""
-        if self.console.is_terminal:
-            return shown
         now = (self._title(self._rows()), self._baselines_line())
         for before, line in zip(shown or ("", ""), now, strict=True):
             if line and line != before:
