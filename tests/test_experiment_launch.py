@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 from pathlib import Path
 
 import pytest
@@ -15,8 +16,9 @@ from arbo_mcp.experiments.launch import Job, LocalLauncher, RayLauncher, lock_is
 from arbo_mcp.host.executor_options import ExecutorOptions
 
 PROBE = """
-import json, os, sys
-print(json.dumps({"argv": sys.argv[1:], "cpus": sorted(os.sched_getaffinity(0))}))
+import json, os, signal, sys
+ignores_ctrl_c = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+print(json.dumps({"argv": sys.argv[1:], "cpus": sorted(os.sched_getaffinity(0)), "ignores_ctrl_c": ignores_ctrl_c}))
 """
 CLUSTER = ExecutorOptions(kind="ray", ray_address="10.0.0.1:6379", reconnect_timeout=90.0)
 
@@ -71,14 +73,33 @@ def test_on_a_cluster_a_training_job_is_told_the_executor_and_is_not_pinned_to_t
 def test_on_a_cluster_a_job_that_trains_nothing_stays_pinned_and_is_not_told_the_executor(probe, tmp_path):
     mine = sorted(os.sched_getaffinity(0))
     child = launched(RayLauncher(CLUSTER), tmp_path, trains=False, cpus=mine[-1:])
-    assert child == {"argv": ["run", "--resume", "runs/reacher-s0"], "cpus": mine[-1:]}
+    assert child == {
+        "argv": ["run", "--resume", "runs/reacher-s0"],
+        "cpus": mine[-1:],
+        "ignores_ctrl_c": False,
+    }
 
 
 def test_here_a_training_job_keeps_its_command_line_and_trains_on_the_cpus_it_is_given(probe, tmp_path):
     mine = sorted(os.sched_getaffinity(0))
     child = launched(LocalLauncher(), tmp_path, trains=True, cpus=mine[:1])
-    assert child == {"argv": ["run", "--resume", "runs/reacher-s0"], "cpus": mine[:1]}
+    assert child == {
+        "argv": ["run", "--resume", "runs/reacher-s0"],
+        "cpus": mine[:1],
+        "ignores_ctrl_c": False,
+    }
     assert LocalLauncher().cpus() == len(mine)
+
+
+def test_a_runner_started_in_the_background_can_still_stop_its_runs_with_ctrl_c(probe, tmp_path):
+    # `arbo experiment run spec.toml &` (or nohup) starts the runner with SIGINT ignored, and children
+    # inherit that; the runner stops its runs with SIGINT, so each child must take it back.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        child = launched(LocalLauncher(), tmp_path, trains=True, cpus=sorted(os.sched_getaffinity(0))[:1])
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert child["ignores_ctrl_c"] is False
 
 
 def test_the_cluster_launcher_takes_its_address_from_ray_address_when_none_is_given(monkeypatch):

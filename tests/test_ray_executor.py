@@ -162,7 +162,7 @@ def start_search(cluster, tmp_path: Path, run_id: str, plan, *options: str) -> s
             stderr=subprocess.STDOUT,
             env=cluster.env(RAY_ADDRESS=ray_cluster.ADDRESS, **agent_env),
             cwd=ROOT,
-            preexec_fn=_default_sigint,  # an earlier test may leave SIGINT ignored, and children inherit it
+            preexec_fn=_default_sigint,  # a suite started with `&` ignores SIGINT: the search must not
         )
 
 

@@ -212,6 +212,9 @@ def _tie_to(parent: int, cpus: list[int] | None):
         _libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
         if os.getppid() != parent:  # the runner died before the prctl took effect
             os._exit(1)
+        # A runner started with `&` or nohup ignores SIGINT and its children would inherit that; the
+        # runner stops a run with SIGINT (`Started.interrupt`), so the run must hear it.
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         if cpus is not None:
             os.sched_setaffinity(0, cpus)
 
