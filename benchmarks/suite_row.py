@@ -78,6 +78,9 @@ def run_job(task_id: str, which: str, seed: int, profile: str, cpu: int) -> dict
     elif which == "fixed_time":
         # The SUMO seeds of the training episodes of this seed; scored as training is: the best episode.
         values = task.fixed_time_training_episodes(seed, spec.profile(profile).episodes)
+        from tasks.traffic.episodes import close_host
+
+        close_host()  # reap the host of the episode processes, so that their CPU counts below
         line |= {"score": max(values), "mean_episode": statistics.fmean(values)}
     elif which == "do_nothing":
         # The windows are the scorer's held-out ones.
