@@ -32,7 +32,7 @@ test: $(STAMP)
 test-e2e: $(STAMP)
 	$(BIN)/python -m pytest -m e2e
 
-# The Ray executor on a real two-node loopback cluster, at the pinned Ray (needs root; ~25 min on 2 busy cores).
+# The Ray executor on a real two-node loopback cluster, at the pinned Ray (needs root; ~5 min on 2 free cores, 8 at load 5).
 test-ray: $(STAMP)
 	$(BIN)/pip install --quiet -c constraints.txt -e ".[dev,ray]"
 	$(BIN)/python -m pytest -m ray
